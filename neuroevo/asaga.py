@@ -105,6 +105,7 @@ class ASAGAOptimizer(GeneticOptimizer):
     """
 
     population_keys = GeneticOptimizer.population_keys + ("pc_low", "pm", "pm_low", "t0", "cooling")
+    accepts_fitness_values = False  # it evaluates its offspring inside step
 
     def __init__(self, params, *, pc=1.0, pc_low=0.0, pm=0.5, pm_low=0.005, t0=1.0, cooling=0.95,
                  mutation="gene", mutation_scale=0.1, bounds=None, elitism=1, generator=None):

@@ -124,6 +124,8 @@ class BackpropOptimizer(torch.optim.Adam):
         generator: unused (the method draws no random numbers).
     """
 
+    accepts_fitness_values = False  # the gradient flows through its closure
+
     def __init__(self, params, *, lr=0.01, betas=(0.9, 0.999), eps=1e-8, loss="reciprocal",
                  max_grad_norm=None, bounds=None, missing_gradient="raise", generator=None):
         if generator is not None and not isinstance(generator, torch.Generator):

@@ -1,7 +1,7 @@
 """The ``neuroevo`` command line::
 
     neuroevo run RECIPE.toml [--seed N] [--out DIR] [--set section.key=value ...]
-    neuroevo run RECIPE.toml --seeds 0-9 [--out DIR]      a seed study and its table
+    neuroevo run RECIPE.toml --seeds 0-9 [--out DIR] [--one-at-a-time]   a seed study, its table
     neuroevo run --resume DIR
 """
 import argparse
@@ -26,6 +26,8 @@ def build_parser():
     run.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                      help="override a recipe value, e.g. --set optimizer.pm0=0.7 (repeatable)")
+    run.add_argument("--one-at-a-time", action="store_true",
+                     help="a study's seeds one after another, not evaluated together in one batch")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -36,7 +38,8 @@ def main(argv=None):
         if args.seeds and args.recipe and not args.resume:
             seeds = parse_seeds(args.seeds)
             out = args.out or f"runs/{Path(args.recipe).stem}-seeds{seeds[0]}-{seeds[-1]}"
-            table = run_study(args.recipe, seeds, out, args.set, progress=not args.quiet)
+            table = run_study(args.recipe, seeds, out, args.set, progress=not args.quiet,
+                              together=not args.one_at_a_time)
             print(format_table(table, f"{args.recipe}, {len(seeds)} seeds"))
             print(f"study folder: {out}")
             return 0

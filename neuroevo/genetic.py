@@ -54,6 +54,9 @@ class GeneticOptimizer(torch.optim.Optimizer):
     """
 
     population_keys = ("pc", "elitism", "mutation")
+    # step(fitness) takes the current population's values, however computed (in a batch of
+    # several runs, on other processes); False where step must evaluate through a closure.
+    accepts_fitness_values = True
 
     def __init__(self, params, defaults, generator=None):
         if isinstance(params, torch.Tensor):

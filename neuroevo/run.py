@@ -146,34 +146,53 @@ class Run:
         checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)
         return cls(setup, folder, checkpoint["seed"], checkpoint)
 
-    def evaluate(self):
-        fitness = self.setup.task.fitness(self.population)
+    def evaluate(self, fitness=None):
+        """The population's fitness: the task's, or ``fitness`` computed for it elsewhere (a
+        batch of several runs, or another process); counted either way."""
+        if fitness is None:
+            fitness = self.setup.task.fitness(self.population)
         self.evaluations += len(fitness)
         self.last_fitness = fitness
         return fitness
 
-    def run(self, progress=True):
-        setup, start = self.setup, len(self.history)
-        writer = SummaryWriter(self.folder / "tensorboard", purge_step=start)
-        bar = tqdm(range(start, setup.run.generations), initial=start, total=setup.run.generations,
-                   disable=not progress, desc=self.folder.name)
-        for generation in bar:
-            if self.success_generation is not None and setup.run.stop_on_success:
-                break
-            begun = time.perf_counter()
-            self.step(generation, writer)
-            self.wall_time += time.perf_counter() - begun
-            bar.set_postfix(best=f"{self.history[-1]['best']:.4g}", pm=f"{self.history[-1]['pm']:.3f}")
-            if (generation + 1) % setup.run.checkpoint_every == 0:
-                self.checkpoint()
-        bar.close()
+    @property
+    def finished(self):
+        return len(self.history) >= self.setup.run.generations or (
+            self.success_generation is not None and self.setup.run.stop_on_success)
+
+    def open(self, progress=True):
+        """Start logging (TensorBoard from this generation on, the progress bar)."""
+        start, total = len(self.history), self.setup.run.generations
+        self.writer = SummaryWriter(self.folder / "tensorboard", purge_step=start)
+        self.bar = tqdm(total=total, initial=start, disable=not progress, desc=self.folder.name)
+
+    def advance(self, fitness=None):
+        """One generation (``fitness``: this population's, computed elsewhere), logged, and a
+        checkpoint when one is due."""
+        begun, generation = time.perf_counter(), len(self.history)
+        self.step(generation, self.writer, fitness)
+        self.wall_time += time.perf_counter() - begun
+        self.bar.update()
+        self.bar.set_postfix(best=f"{self.history[-1]['best']:.4g}", pm=f"{self.history[-1]['pm']:.3f}")
+        if (generation + 1) % self.setup.run.checkpoint_every == 0:
+            self.checkpoint()
+
+    def close(self):
+        """The last checkpoint and the run folder's outputs; returns the summary."""
+        self.bar.close()
         self.checkpoint()
-        summary = self.finish(writer)
-        writer.close()
+        summary = self.finish(self.writer)
+        self.writer.close()
         return summary
 
-    def step(self, generation, writer):
-        stats = self.optimizer.step(self.evaluate)
+    def run(self, progress=True):
+        self.open(progress)
+        while not self.finished:
+            self.advance()
+        return self.close()
+
+    def step(self, generation, writer, fitness=None):
+        stats = self.optimizer.step(lambda: self.evaluate(fitness))
         genome = torch.cat([piece.flatten() for piece in self.optimizer.best_string])
         record = {**dataclasses.asdict(stats), "diversity": population_diversity(self.population),
                   **self.setup.task.metrics(genome)}

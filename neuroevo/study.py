@@ -5,10 +5,22 @@
 numeric entry of the runs' ``summary.json`` (nested entries flattened as ``estimate.p1``), and
 the success rate where the task has a success test. Running the same command again skips the
 seeds already finished and resumes the others from their checkpoints.
+
+The seeds run together (``run_together``): each generation the populations of every unfinished
+run are evaluated in one batch, which costs about one run of R times the population rather than
+R runs, since a batched rollout's cost is mostly per step, not per individual. Each run keeps its
+own generator, optimizer, folder and checkpoints, and a row's rollout does not depend on the
+other rows of its batch, so every run ends exactly as the same seed run alone
+(tests/test_study.py). Optimizers that must evaluate inside their step (ASAGA judges offspring
+against parents; backpropagation needs the gradient) run their seeds one after another.
 """
 import json
 import statistics
+import time
 from pathlib import Path
+
+import torch
+from tqdm import tqdm
 
 from neuroevo.recipe import RecipeError
 from neuroevo.run import Run
@@ -67,22 +79,55 @@ def format_table(table, title):
     return "\n".join(lines) + "\n"
 
 
-def run_study(recipe_path, seeds, folder, overrides=(), progress=True):
-    """Run (or finish) every seed, then write and return the table."""
-    folder, summaries = Path(folder), []
+def run_together(runs, progress=True):
+    """Advance runs of one recipe generation by generation until each is finished, their
+    populations evaluated in one batch; each run's wall time gets an equal share of the batch's
+    evaluation. Returns their summaries."""
+    task = runs[0].setup.task
+    if any(run.setup.recipe != runs[0].setup.recipe for run in runs):
+        raise RecipeError("runs evaluated together must share one recipe")
+    for run in runs:
+        run.open(progress=False)
+    live = [run for run in runs if not run.finished]
+    bar = tqdm(total=max(run.setup.run.generations for run in runs), disable=not progress,
+               desc=f"{len(runs)} seeds")
+    while live:
+        begun = time.perf_counter()
+        fitness = task.fitness(torch.cat([run.population for run in live]))
+        share = (time.perf_counter() - begun) / len(live)
+        for run, run_fitness in zip(live, fitness.split([len(run.population) for run in live])):
+            run.wall_time += share
+            run.advance(run_fitness)
+        live = [run for run in live if not run.finished]
+        bar.update()
+        bar.set_postfix(running=len(live))
+    bar.close()
+    return [run.close() for run in runs]
+
+
+def run_study(recipe_path, seeds, folder, overrides=(), progress=True, together=True):
+    """Run (or finish) every seed, then write and return the table. ``together``: evaluate the
+    seeds' populations in one batch where the optimizer allows it (see the module docstring)."""
+    folder, finished, pending = Path(folder), {}, []
+    begun = time.perf_counter()
     for seed in seeds:
         run_folder = folder / f"seed-{seed}"
         if (run_folder / "summary.json").exists():
-            summaries.append(json.loads((run_folder / "summary.json").read_text()))
-            continue
-        if (run_folder / "checkpoint.pt").exists():
-            run = Run.resume(run_folder)
+            finished[seed] = json.loads((run_folder / "summary.json").read_text())
+        elif (run_folder / "checkpoint.pt").exists():
+            pending.append(Run.resume(run_folder))
         else:
-            run = Run.start(recipe_path, run_folder, seed, overrides)
-        summaries.append(run.run(progress=progress))
+            pending.append(Run.start(recipe_path, run_folder, seed, overrides))
+    if pending and together and pending[0].setup.optimizer_cls.accepts_fitness_values:
+        summaries = run_together(pending, progress)
+    else:
+        summaries = [run.run(progress=progress) for run in pending]
+    finished.update((run.seed, summary) for run, summary in zip(pending, summaries))
+    summaries = [finished[seed] for seed in seeds]
     table = merit_table(summaries)
-    (folder / "study.json").write_text(json.dumps({"seeds": seeds, "table": table, "runs": summaries},
-                                                  indent=2) + "\n")
+    (folder / "study.json").write_text(json.dumps(
+        {"seeds": seeds, "together": together, "wall_time_s": round(time.perf_counter() - begun, 3),
+         "table": table, "runs": summaries}, indent=2) + "\n")
     title = f"{Path(recipe_path).name}, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} runs)"
     (folder / "study.md").write_text(format_table(table, title))
     return table

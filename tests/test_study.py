@@ -3,9 +3,11 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from neuroevo import cli
 from neuroevo.recipe import RecipeError
+from neuroevo.run import Run
 from neuroevo.study import merit_table, parse_seeds
 
 RECIPES = Path(__file__).parent.parent / "recipes"
@@ -45,3 +47,53 @@ def test_a_study_runs_every_seed_writes_its_table_and_skips_finished_seeds(tmp_p
     assert cli.main(args) == 0  # again: nothing to run, the same table
     assert (out / "seed-1" / "summary.json").stat().st_mtime_ns == stamp
     assert json.loads((out / "study.json").read_text())["table"] == study["table"]
+
+
+def _outcome(folder):
+    """What a run folder ended with, wall time aside."""
+    summary = json.loads((folder / "summary.json").read_text())
+    summary.pop("wall_time_s")
+    checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)
+    return summary, checkpoint["population"], checkpoint["history"]
+
+
+@pytest.mark.parametrize("recipe, budget", [
+    ("single_pole.toml", ["task.max_steps=3000", "run.generations=6", "population.size=30"]),
+    ("double_pole.toml", ["task.max_steps=400", "run.generations=4", "population.size=20"]),
+    ("arm2_mga.toml", ["task.dt=0.01", "run.generations=3", "population.size=12"]),
+    ("sysid_mga.toml", ["run.generations=4", "population.size=10"]),
+])
+def test_seeds_run_together_end_exactly_as_each_seed_alone(recipe, budget, tmp_path):
+    overrides = ["task.figure_steps=20"] if "pole" in recipe else []
+    args = ["run", str(RECIPES / recipe), "--seeds", "0-2", "--quiet",
+            *sum((["--set", s] for s in budget + overrides), [])]
+    assert cli.main(args + ["--out", str(tmp_path / "together")]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "alone"), "--one-at-a-time"]) == 0
+    for seed in range(3):
+        together = _outcome(tmp_path / "together" / f"seed-{seed}")
+        alone = _outcome(tmp_path / "alone" / f"seed-{seed}")
+        assert together[0] == alone[0]
+        assert torch.equal(together[1], alone[1])
+        assert together[2] == alone[2]
+    runs = json.loads((tmp_path / "together" / "study.json").read_text())["runs"]
+    assert len({r["best_fitness"] for r in runs}) > 1  # the seeds really are different runs
+
+
+def test_a_stopped_study_run_together_resumes_to_the_same_end(tmp_path):
+    recipe = RECIPES / "single_pole.toml"
+    budget = ["task.max_steps=3000", "population.size=30", "task.figure_steps=20",
+              "run.checkpoint_every=1", "run.generations=6"]
+    args = ["run", str(recipe), "--seeds", "0-3", "--quiet", *sum((["--set", s] for s in budget), [])]
+    assert cli.main(args + ["--out", str(tmp_path / "whole")]) == 0
+    parts = tmp_path / "parts"
+    assert cli.main([*args[:2], "--seeds", "0,2", *args[4:], "--out", str(parts)]) == 0
+    for seed in (1, 3):  # stopped after 2 generations: a checkpoint, no summary
+        run = Run.start(recipe, parts / f"seed-{seed}", seed, budget)
+        run.open(progress=False)
+        run.advance()
+        run.advance()
+        assert (parts / f"seed-{seed}" / "checkpoint.pt").exists()
+    assert cli.main(args + ["--out", str(parts)]) == 0
+    for seed in range(4):
+        whole, part = _outcome(tmp_path / "whole" / f"seed-{seed}"), _outcome(parts / f"seed-{seed}")
+        assert whole[0] == part[0] and torch.equal(whole[1], part[1]) and whole[2] == part[2]
