@@ -4,6 +4,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from neuroevo import engine
+from neuroevo.engine import ROLLOUTS
 from neuroevo.controllers import BatchedMLP
 from neuroevo.plots import panels
 from neuroevo.rollout import quintic_path, tracking_error
@@ -48,6 +50,7 @@ class ArmTask:
     black_box: bool = False
     encoder_resolution: float = 0.0  # rad; 0 reads exact angles and rates
     model_mass_factor: float = 1.0  # nominal model's link masses / the true plant's
+    rollout: str = "eager"  # "eager" (neuroevo.rollout) or "fused" (neuroevo.engine)
 
     genome = "real"
 
@@ -58,6 +61,8 @@ class ArmTask:
             raise ValueError(f"torque_scale needs {self.links} positive values (N m), got {self.torque_scale}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.rollout not in ROLLOUTS:
+            raise ValueError(f"rollout must be one of {ROLLOUTS}, got {self.rollout!r}")
         if not (math.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
             raise ValueError(f"encoder_resolution must be a finite number >= 0 (rad), got {self.encoder_resolution}")
         if not (math.isfinite(self.model_mass_factor) and self.model_mass_factor > 0):
@@ -96,6 +101,12 @@ class ArmTask:
     def fitness(self, population):
         if self.needs_reference_rollout(population):  # gradients, or a constrained case: below
             return (1 / self.training_error_integral(population)).to(torch.float64)
+        if self.rollout == "fused":  # neuroevo.engine: faster, equal to round-off (see there)
+            error = engine.tracking_error_fast(
+                self.plant, self.network, population.detach(), self.q_desired[:-1],
+                self.qd_desired[:-1], self.initial_state(len(population)), self.n_steps,
+                torque_scale=self.torque_scale)
+            return (1 / error).to(torch.float64)
         return (1 / self.error_integral(population)).to(torch.float64)
 
     @property

@@ -1,0 +1,370 @@
+"""Cart-pole rollout throughput: the fused engine against plain eager torch and Gymnasium.
+
+    python -m neuroevo.benchmarks.rollouts [--populations 100 1000 10000 100000] [--steps N]
+                                           [--json out.json]
+
+For SinglePole (4-10-1 network) and DoublePole (6-10-1), the paper's networks
+(`BatchedMLP(n, 10, 1, output_scale=10.0)`, weights uniform in [-10, 10], from the paper's
+start states (0, 0, 0.1, 0) and (0, 0, 2.5 deg, 0, 0, 0)), at each population P, in this one
+process and one after the other:
+
+- ``engine``: `neuroevo.engine.balance_steps_fast` (the fused compiled step, or its eager
+  fallback when NEUROEVO_COMPILE=0; the table says which);
+- ``eager``: `neuroevo.rollout.balance_steps` with the network as the policy (bmm network,
+  the plant's own `step`);
+- ``gymnasium`` (single pole only, skipped with a note when gymnasium is not installed):
+  `gymnasium.envs.classic_control.cartpole.CartPoleVectorEnv` (numpy) with `tau = 0.01` (the
+  paper's step), stepped with the same batched torch network; Gymnasium's cart-pole takes a
+  discrete action, so the action is "push right" where the network's force is positive.
+
+How throughput is measured: individual-steps/s = P x steps / seconds, one individual
+advanced one step being one individual-step. So that every figure is real work, nobody
+fails: the plants get a track limit of 1e9 m and an angle limit of 1e6 rad (Gymnasium's
+thresholds are set alike, and its episode limit beyond the horizon), each run goes the full
+`--steps` horizon, the engine does not compact its batch (`shrink=0`), and the engine's
+counts are checked to equal the horizon for every individual. Each figure is the best of
+repeated runs (at least 3, and at least 0.5 s in all), after one warm-up run that also
+compiles; the first-call (compile) time of the engine is reported apart.
+
+How memory is measured: ``peak_mb`` is the peak of the bytes allocated during one
+rollout of min(steps, 50) steps above what was allocated before it, from the torch
+profiler's memory records (`torch.profiler.profile(profile_memory=True)`, every CPU or
+device allocation and free by torch, placed at the start of the op that made it) plus, for
+Gymnasium, the peak of a separate run under `tracemalloc` (numpy's allocations; it also
+counts the Python objects made meanwhile). It counts the buffers a rollout makes
+(state, weights laid out for the kernel, temporaries), not the process's resident size.
+
+The arm rows time the fitness of `recipes/arm1_mga.toml` and `arm2_mga.toml` (population
+100, 1,000 steps, from a random population): `neuroevo.engine.tracking_error_fast` against
+the eager `tracking_error`, with the largest relative difference between the two.
+
+The agreement rows count, for 2,000 of the paper's random controllers per plant (float32,
+3,000 steps), the failure steps where the engine and `balance_steps` differ (see
+`neuroevo.engine` on why some do).
+
+The generation row times one full generation of `recipes/double_pole.toml` (population
+100, the MGA step included) from a random initial population (seed 0), with the engine and
+with the eager path, after a warm-up generation on another random population (so the
+engine's compile is not in it), and reports the balance steps the population reached.
+
+JSON (``--json``): {"machine": {...}, "steps": N, "populations": [...], "compiled": bool,
+"rows": [{"plant", "population", "method", "steps_per_s", "peak_mb", "seconds"}...],
+"ratios": [{"plant", "population", "engine_over_eager", "engine_over_gymnasium"}...],
+"first_call_s": {plant: seconds}, "generation": {"engine_s", "eager_s", "first_call_s",
+"best_steps", "mean_steps", "best_steps_eager", "population"}, "arms": [{"recipe",
+"population", "steps", "engine_s", "eager_s", "first_call_s", "max_relative_difference"}...],
+"agreement": [{"plant", "controllers", "steps", "differing_failure_steps",
+"largest_difference"}...], "notes": [...]}.
+"""
+import argparse
+import json
+import math
+import os
+import platform
+import time
+import tracemalloc
+from pathlib import Path
+
+import torch
+
+from neuroevo.controllers import BatchedMLP
+from neuroevo.engine import RolloutStats, balance_steps_fast, compile_enabled
+from neuroevo.rollout import balance_steps
+from plants import DoublePole, SinglePole
+
+NO_FAIL = dict(track_limit=1e9, angle_limit=1e6)  # so every individual runs every step
+PLANTS = {"SinglePole": (SinglePole, 0.1), "DoublePole": (DoublePole, math.radians(2.5))}
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+RECIPE = RECIPES / "double_pole.toml"
+ARM_RECIPES = ("arm1_mga.toml", "arm2_mga.toml")
+
+
+def population(plant, size, *, seed=0, dtype=torch.float32, angle=0.1):
+    """The paper's network, `size` genomes uniform in [-10, 10], and its start states."""
+    network = BatchedMLP(plant.n_state, 10, 1, output_scale=10.0)
+    generator = torch.Generator().manual_seed(seed)
+    genomes = torch.rand(size, network.n_weights, generator=generator, dtype=dtype) * 20 - 10
+    state0 = torch.zeros(size, plant.n_state, dtype=dtype)
+    state0[:, 2] = angle
+    return network, genomes, state0
+
+
+MIN_REPS, MIN_TOTAL_S = 3, 0.5  # each figure: the best of at least 3 runs and 0.5 s
+
+
+def best_time(run):
+    """The shortest of repeated calls of `run` (at least MIN_REPS, MIN_TOTAL_S s in all)."""
+    times, begun = [], time.perf_counter()
+    while len(times) < MIN_REPS or time.perf_counter() - begun < MIN_TOTAL_S:
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def torch_peak_bytes(run):
+    """Peak bytes torch allocated during `run()` above the level before it (profiler records)."""
+    from torch.profiler import profile
+
+    with profile(profile_memory=True) as prof:
+        run()
+    level = peak = 0
+    for event in sorted(prof.profiler.function_events, key=lambda e: e.time_range.start):
+        level += event.self_cpu_memory_usage + getattr(event, "self_device_memory_usage", 0)
+        peak = max(peak, level)
+    return peak
+
+
+def gymnasium_runner(network, genomes, steps):
+    """A function stepping Gymnasium's numpy CartPoleVectorEnv `steps` times with the batched
+    torch network, or None when gymnasium is not installed."""
+    try:
+        import numpy as np
+        from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+    except ImportError:
+        return None
+    size = genomes.shape[0]
+    env = CartPoleVectorEnv(num_envs=size, max_episode_steps=steps + 10)
+    env.tau = 0.01
+    env.x_threshold, env.theta_threshold_radians = NO_FAIL["track_limit"], NO_FAIL["angle_limit"]
+
+    def run():
+        obs, _ = env.reset(seed=0)
+        env.state = np.zeros((4, size))
+        env.state[2] = 0.1
+        obs = env.state.T.astype(np.float32)
+        for _ in range(steps):
+            force = network(genomes, torch.from_numpy(obs)).squeeze(-1)
+            obs, _, terminated, _, _ = env.step((force > 0).numpy().astype(np.int64))
+        if terminated.any():
+            raise RuntimeError("a Gymnasium cart-pole failed: the throughput run must not fail")
+
+    return run
+
+
+def measure(plant_name, size, steps, notes):
+    """Rows for one plant and population: the engine, eager torch and (single pole) gymnasium."""
+    cls, angle = PLANTS[plant_name]
+    plant = cls(**NO_FAIL)
+    network, genomes, state0 = population(plant, size, angle=angle)
+    memory_steps = min(steps, 50)
+
+    def engine(n=steps):
+        counts = balance_steps_fast(plant, network, genomes, state0, n, shrink=0)
+        if not bool((counts == n).all()):
+            raise RuntimeError("an individual failed: the throughput run must not fail")
+
+    def eager(n=steps):
+        balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, n)
+
+    runners = {"engine": engine, "eager": eager}
+    if plant_name == "SinglePole":
+        gym = gymnasium_runner(network, genomes, steps)
+        gym_memory = gymnasium_runner(network, genomes, memory_steps)
+        if gym is None:
+            notes.add("gymnasium is not installed: its rows are skipped")
+        else:
+            runners["gymnasium"] = gym
+    started = time.perf_counter()
+    engine(2 * 5)  # warm-up: compiles the kernel for this size
+    first_call = time.perf_counter() - started
+    rows = []
+    for method, run in runners.items():
+        seconds = best_time(run)
+        if method == "gymnasium":  # numpy's peak and torch's (the policy), run apart
+            tracemalloc.start()
+            gym_memory()
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            peak += torch_peak_bytes(gym_memory)
+        else:
+            peak = torch_peak_bytes(lambda: run(memory_steps))
+        rows.append({"plant": plant_name, "population": size, "method": method,
+                     "steps_per_s": size * steps / seconds, "peak_mb": peak / 2**20,
+                     "seconds": seconds})
+    return rows, first_call
+
+
+def generation(notes):
+    """One MGA generation of recipes/double_pole.toml, engine and eager, from seed 0."""
+    from neuroevo.recipe import load_recipe
+    from neuroevo.run import initial_population, make_optimizer, resolve
+
+    if not RECIPE.exists():
+        notes.add(f"{RECIPE} not found: the generation row is skipped")
+        return None
+    setup = resolve(load_recipe(RECIPE))
+    task = setup.task
+
+    def engine_fitness(genomes):
+        return balance_steps_fast(task.plant, task.network, genomes,
+                                  task.initial_state(len(genomes)), task.max_steps).double()
+
+    def eager_fitness(genomes):
+        return balance_steps(task.plant, task.policy(genomes), task.initial_state(len(genomes)),
+                             task.max_steps).double()
+
+    def one_generation(fitness_fn, seed):
+        generator = torch.Generator().manual_seed(seed)
+        genomes = initial_population(setup, generator)
+        optimizer = make_optimizer(setup, genomes, generator)
+        seen = {}
+
+        def closure():
+            seen["fitness"] = fitness_fn(genomes)
+            return seen["fitness"]
+
+        start = time.perf_counter()
+        optimizer.step(closure)
+        return time.perf_counter() - start, seen["fitness"]
+
+    first_call, _ = one_generation(engine_fitness, 1)  # warm-up on another population
+    engine_s, fitness = one_generation(engine_fitness, 0)
+    eager_s, eager_fit = one_generation(eager_fitness, 0)
+    return {"population": setup.population.size, "engine_s": engine_s, "eager_s": eager_s,
+            "first_call_s": first_call, "best_steps": int(fitness.max()),
+            "mean_steps": float(fitness.mean()), "best_steps_eager": int(eager_fit.max())}
+
+
+def arms(notes):
+    """The arm fitness of recipes/arm1_mga.toml and arm2_mga.toml (population 100, 1,000
+    steps) from a random population: `tracking_error_fast` against the eager
+    `tracking_error`, each the best of repeated runs after a warm-up (compile) call."""
+    from neuroevo.engine import tracking_error_fast
+    from neuroevo.recipe import load_recipe
+    from neuroevo.run import initial_population, resolve
+
+    rows = []
+    for name in ARM_RECIPES:
+        if not (RECIPES / name).exists():
+            notes.add(f"{RECIPES / name} not found: its arm row is skipped")
+            continue
+        setup = resolve(load_recipe(RECIPES / name))
+        task = setup.task
+        genomes = initial_population(setup, torch.Generator().manual_seed(0))
+        args = (task.plant, task.network, genomes, task.q_desired[:-1], task.qd_desired[:-1],
+                task.initial_state(len(genomes)), task.n_steps)
+
+        def engine():
+            return tracking_error_fast(*args, torque_scale=task.torque_scale)
+
+        started = time.perf_counter()
+        fast = engine()
+        first = time.perf_counter() - started
+        slow = task.error_integral(genomes)
+        finite = torch.isfinite(slow) & torch.isfinite(fast)
+        rows.append({"recipe": name, "population": len(genomes), "steps": task.n_steps,
+                     "engine_s": best_time(engine),
+                     "eager_s": best_time(lambda: task.error_integral(genomes)),
+                     "first_call_s": first,
+                     "max_relative_difference": float(((fast - slow).abs() / slow)[finite].max())})
+    return rows
+
+
+def agreement(size=2000, steps=3000):
+    """Failure steps of the paper's random controllers (weights in [-10, 10], the paper's start
+    states, float32) that differ between the engine and `balance_steps`, per plant."""
+    rows = []
+    for plant_name, (cls, angle) in PLANTS.items():
+        plant = cls()
+        network, genomes, state0 = population(plant, size, seed=1, angle=angle)
+        fast = balance_steps_fast(plant, network, genomes, state0, steps)
+        slow = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, steps)
+        rows.append({"plant": plant_name, "controllers": size, "steps": steps,
+                     "differing_failure_steps": int((fast != slow).sum()),
+                     "largest_difference": int((fast - slow).abs().max())})
+    return rows
+
+
+def table(result):
+    by_key = {(r["plant"], r["population"], r["method"]): r for r in result["rows"]}
+    ratio = {(r["plant"], r["population"]): r for r in result["ratios"]}
+    lines = [f"{'plant':10s} {'P':>7s} | {'engine':>9s} {'eager':>9s} {'gym':>9s} (M steps/s) | "
+             f"{'x eager':>7s} {'x gym':>6s} | {'engine':>7s} {'eager':>7s} {'gym':>7s} (peak MB)"]
+    for plant, size in dict.fromkeys((r["plant"], r["population"]) for r in result["rows"]):
+        cells = [by_key.get((plant, size, m)) for m in ("engine", "eager", "gymnasium")]
+        rate = [f"{c['steps_per_s'] / 1e6:9.2f}" if c else f"{'-':>9s}" for c in cells]
+        mem = [f"{c['peak_mb']:7.2f}" if c else f"{'-':>7s}" for c in cells]
+        r = ratio[(plant, size)]
+        over = [f"{r[k]:{w}.1f}" if r[k] is not None else f"{'-':>{w}s}"
+                for k, w in (("engine_over_eager", 7), ("engine_over_gymnasium", 6))]
+        lines.append(f"{plant:10s} {size:7d} | {' '.join(rate)}             | "
+                     f"{' '.join(over)} | {' '.join(mem)}")
+    gen = result.get("generation")
+    if gen:
+        lines.append(
+            f"double_pole.toml generation (P={gen['population']}, MGA step included): engine "
+            f"{gen['engine_s'] * 1e3:.1f} ms, eager {gen['eager_s'] * 1e3:.1f} ms "
+            f"(x{gen['eager_s'] / gen['engine_s']:.1f}); "
+            f"first engine call {gen['first_call_s']:.1f} s; "
+            f"balance steps reached: best {gen['best_steps']} (eager {gen['best_steps_eager']}), "
+            f"mean {gen['mean_steps']:.1f}")
+    for arm in result.get("arms") or []:
+        lines.append(
+            f"{arm['recipe']} fitness (P={arm['population']}, {arm['steps']} steps): engine "
+            f"{arm['engine_s'] * 1e3:.1f} ms, eager {arm['eager_s'] * 1e3:.1f} ms "
+            f"(x{arm['eager_s'] / arm['engine_s']:.1f}); "
+            f"first engine call {arm['first_call_s']:.1f} s;"
+            f" largest relative difference {arm['max_relative_difference']:.1e}")
+    for row in result.get("agreement") or []:
+        lines.append(f"{row['plant']}: {row['differing_failure_steps']} of {row['controllers']} "
+                     f"random [-10, 10] controllers fail at another step than eagerly within "
+                     f"{row['steps']} steps (by at most {row['largest_difference']})")
+    lines.append("engine first call (compile) s: " + ", ".join(
+        f"{k} {v:.1f}" for k, v in result["first_call_s"].items()))
+    return "\n".join(lines + [f"note: {n}" for n in result["notes"]])
+
+
+def run(populations, steps, *, with_generation=True):
+    notes = set()
+    compiled = compile_enabled()
+    probe = RolloutStats()
+    plant = SinglePole()
+    balance_steps_fast(plant, *population(plant, 16), 1, stats=probe)
+    if not probe.compiled:
+        notes.add("the engine ran its eager fallback (NEUROEVO_COMPILE=0 or compile failed)")
+    rows, first_call = [], {}
+    for plant_name in PLANTS:
+        for size in populations:
+            new_rows, first = measure(plant_name, size, steps, notes)
+            rows += new_rows
+            first_call[plant_name] = max(first_call.get(plant_name, 0.0), first)
+    rates = {(r["plant"], r["population"], r["method"]): r["steps_per_s"] for r in rows}
+    ratios = []
+    for plant_name, size in dict.fromkeys((r["plant"], r["population"]) for r in rows):
+        engine = rates[(plant_name, size, "engine")]
+        gym = rates.get((plant_name, size, "gymnasium"))
+        ratios.append({"plant": plant_name, "population": size,
+                       "engine_over_eager": engine / rates[(plant_name, size, "eager")],
+                       "engine_over_gymnasium": engine / gym if gym else None})
+    result = {
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+                    "torch": torch.__version__},
+        "steps": steps, "populations": list(populations), "compiled": probe.compiled and compiled,
+        "rows": rows, "ratios": ratios, "first_call_s": first_call,
+        "generation": generation(notes) if with_generation else None,
+        "arms": arms(notes) if with_generation else None,
+        "agreement": agreement() if with_generation else None,
+        "notes": sorted(notes),
+    }
+    return result
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="neuroevo bench", description=__doc__.split("\n")[0])
+    parser.add_argument("--populations", type=int, nargs="+", default=[100, 1000, 10000, 100000])
+    parser.add_argument("--steps", type=int, default=1000, help="horizon of each timed rollout")
+    parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
+    parser.add_argument("--no-generation", action="store_true",
+                        help="skip the generation row and the arm rows")
+    args = parser.parse_args(argv)
+    result = run(args.populations, args.steps, with_generation=not args.no_generation)
+    print(table(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,355 @@
+"""neuroevo.engine: the fused rollouts against the plain eager path.
+
+Compiling a kernel takes seconds with a warm torch cache and tens of seconds without one, so
+the compiled path is checked on small kernels (3 hidden units, 2 steps a call) and few of
+them: the single pole in float32 (agreement, compaction, early exit: its static and its
+dynamic-size compile), the double pole in float64, the two-link arm in float32. Every plant,
+dtype and integrator is checked uncompiled: the kernel's formulas run eagerly equal the
+plants' `step` to the bit, and the eager path equals `balance_steps` and `tracking_error` to
+the bit.
+"""
+import json
+import math
+import warnings
+
+import pytest
+import torch
+
+from neuroevo import engine
+from neuroevo.benchmarks import rollouts
+from neuroevo.controllers import BatchedMLP
+from neuroevo.engine import RolloutStats, balance_steps_fast, tracking_error_fast
+from neuroevo.rollout import balance_steps, quintic_path, tracking_error
+from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
+
+CART_POLES = {"single": SinglePole, "double": DoublePole}
+ARMS = {"one": OneLinkArm, "two": TwoLinkArm}
+MAX_STEPS = 1499  # odd: the last compiled call runs one of its two steps
+SMALL = dict(steps_per_call=2)  # with 3 hidden units: kernels that compile quickly
+
+
+def reference(plant, network, genomes, state0, max_steps):
+    """`balance_steps`, and the states it holds (each individual's last before failure)."""
+    steps = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, max_steps)
+    state, alive = state0, ~plant.failed(state0)
+    for _ in range(int(steps.max())):
+        nxt = plant.step(state, network(genomes, state).squeeze(-1))
+        alive = alive & ~plant.failed(nxt)
+        state = torch.where(alive.unsqueeze(-1), nxt, state)
+    return steps, state
+
+
+def stabilizer(network, dtype):
+    """A genome whose network is, for small states, about the linear feedback
+    u = x + 2 x_dot + 30 theta + 5 theta_dot that balances the paper's single pole."""
+    hidden = torch.zeros(network.n_inputs + 1, network.n_hidden, dtype=dtype)
+    hidden[:4, 0] = 0.04 * torch.tensor([1.0, 2.0, 30.0, 5.0], dtype=dtype)
+    output = torch.zeros(network.n_hidden + 1, 1, dtype=dtype)
+    output[0, 0] = 10.0
+    return torch.cat((hidden.flatten(), output.flatten()))
+
+
+def population(kind, dtype, size=64, seed=0, hidden=3):
+    """Moderate random controllers from random start states, failing from step 0 to past
+    MAX_STEPS, plus a NaN-producing genome, an already failed start and (single pole) a
+    controller that balances the whole horizon.
+
+    The weights are uniform in [-1, 1], not the paper's [-10, 10]: such high-gain random
+    controllers make the closed loop chaotic, and there a 1-ulp difference between the
+    compiled and the eager sin or exp can move a failure by a few steps (`neuroevo.engine`)."""
+    plant = CART_POLES[kind]()
+    network = BatchedMLP(plant.n_state, hidden, 1, output_scale=10.0)
+    generator = torch.Generator().manual_seed(seed)
+    genomes = torch.rand(size, network.n_weights, generator=generator, dtype=dtype) * 2 - 1
+    state0 = (torch.rand(size, plant.n_state, generator=generator, dtype=dtype) - 0.5) * 0.2
+    genomes[3, 7] = math.nan  # a NaN force: fails at the first step
+    state0[4, 2] = 0.5  # beyond 15 degrees: failed from the start
+    if kind == "single":
+        genomes[5] = stabilizer(network, dtype)
+        state0[5] = torch.tensor([0.0, 0.0, 0.1, 0.0], dtype=dtype)
+    return plant, network, genomes, state0
+
+
+def tolerance(dtype):
+    return dict(rtol=1e-4, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind, dtype, shrink", [("single", torch.float32, 0.5),
+                                                 ("double", torch.float64, 0.0)])
+def test_compiled_rollout_equals_the_eager_reference(kind, dtype, shrink):
+    """With compaction (the static kernel, then the dynamic-size one) and without."""
+    plant, network, genomes, state0 = population(kind, dtype)
+    ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
+    stats = RolloutStats()
+    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, shrink=shrink,
+                                      return_state=True, stats=stats, **SMALL)
+    assert stats.compiled and bool(stats.batch_sizes) == (shrink > 0)
+    assert steps.dtype == torch.long and torch.equal(steps, ref_steps)
+    assert steps[3] == 0 and steps[4] == 0
+    assert len(set(steps.tolist())) > 15  # failure times spread out
+    if kind == "single":
+        assert steps[5] == MAX_STEPS
+    torch.testing.assert_close(state, ref_state, **tolerance(dtype))
+
+
+def test_a_row_does_not_depend_on_the_rest_of_its_batch():
+    """What seed studies rely on (neuroevo.study.run_together): a population evaluated alone
+    or stacked with others (a whole batch's static kernel, a compacted batch's dynamic one)
+    gets the same steps and states, to the bit, for the paper's high-gain random weights."""
+    plant = SinglePole()
+    network = BatchedMLP(4, 3, 1, output_scale=10.0)
+    generator = torch.Generator().manual_seed(1)
+    genomes = torch.rand(128, network.n_weights, generator=generator) * 20 - 10
+    state0 = (torch.rand(128, 4, generator=generator) - 0.5) * 0.2
+    together = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, return_state=True,
+                                  **SMALL)
+    for rows in (slice(0, 64), slice(64, 128)):
+        alone = balance_steps_fast(plant, network, genomes[rows], state0[rows], MAX_STEPS,
+                                   return_state=True, **SMALL)
+        assert torch.equal(alone[0], together[0][rows])
+        assert torch.equal(alone[1], together[1][rows])
+
+
+def test_the_loop_exits_early_once_everyone_has_failed():
+    """The paper's random controllers all fail within a few hundred steps: the loop stops at
+    the first check after the last failure, not at max_steps."""
+    plant = SinglePole()
+    network = BatchedMLP(4, 3, 1, output_scale=10.0)
+    generator = torch.Generator().manual_seed(0)
+    genomes = torch.rand(64, network.n_weights, generator=generator) * 20 - 10
+    state0 = torch.tensor([0.0, 0.0, 0.1, 0.0]).repeat(64, 1)
+    stats = RolloutStats()
+    steps = balance_steps_fast(plant, network, genomes, state0, 100_000, check_every=50,
+                               stats=stats, **SMALL)
+    last = int(steps.max())
+    assert stats.compiled and last < 1000
+    assert stats.steps == (last // 50 + 1) * 50  # the first check after the last failure
+    assert stats.calls == stats.steps // 2
+
+
+def test_a_population_dead_at_the_start_runs_no_step():
+    plant = SinglePole()
+    network, genomes, state0 = rollouts.population(plant, 20, angle=0.3)
+    stats = RolloutStats()
+    steps = balance_steps_fast(plant, network, genomes, state0, 1000, stats=stats)
+    assert steps.tolist() == [0] * 20
+    assert stats.steps == 0 and stats.calls == 0
+
+
+def arm_population(kind, dtype, size=40, hidden=3):
+    plant = ARMS[kind]()
+    joints = plant.n_state // 2
+    network = BatchedMLP(2 * joints, hidden, joints)
+    generator = torch.Generator().manual_seed(1)
+    genomes = torch.rand(size, network.n_weights, generator=generator, dtype=dtype) * 2 - 1
+    genomes[2, 0] = math.nan  # a diverging individual: +inf
+    n_steps = 301
+    q_d, qd_d = quintic_path(torch.arange(n_steps + 1, dtype=dtype) * plant.dt)
+    q_d, qd_d = q_d[:, :joints], qd_d[:, :joints]
+    state0 = torch.cat((q_d[0], qd_d[0])).repeat(size, 1)
+    scale = [120.0, 40.0][:joints]
+    return plant, network, genomes, q_d[:-1], qd_d[:-1], state0, n_steps, scale
+
+
+def arm_reference(plant, network, genomes, q_d, qd_d, state0, n_steps, scale):
+    scale_t = torch.tensor(scale, dtype=genomes.dtype)
+
+    def policy(errors):
+        torques = network(genomes, errors) * scale_t
+        return torques.squeeze(-1) if len(scale) == 1 else torques
+
+    return tracking_error(plant, policy, q_d, qd_d, state0, n_steps)
+
+
+def test_compiled_arm_tracking_error_equals_the_eager_reference():
+    args = arm_population("two", torch.float32)
+    stats = RolloutStats()
+    error = tracking_error_fast(*args[:-1], torque_scale=args[-1], stats=stats, **SMALL)
+    expected = arm_reference(*args)
+    assert stats.compiled and stats.calls == 151 and stats.steps == 301
+    assert error[2] == math.inf and torch.isfinite(error[torch.arange(40) != 2]).all()
+    torch.testing.assert_close(error, expected, rtol=1e-4, atol=0)
+
+
+@pytest.mark.parametrize("kind", ARMS)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_with_compilation_disabled_the_arm_path_is_tracking_error(kind, dtype, monkeypatch):
+    monkeypatch.setenv(engine.COMPILE_ENV, "0")
+    args = arm_population(kind, dtype)
+    stats = RolloutStats()
+    error = tracking_error_fast(*args[:-1], torque_scale=args[-1], stats=stats)
+    assert not stats.compiled and torch.equal(error, arm_reference(*args))
+
+
+PLANTS = {**CART_POLES, **ARMS}
+
+
+@pytest.mark.parametrize("kind", PLANTS)
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_fused_formulas_equal_the_plants_step_bit_for_bit_when_run_eagerly(kind, integrator):
+    """The kernel's component-wise dynamics (and failure test), run without compiling, give
+    exactly `plant.step` (and `plant.failed`): compiled, they differ from the eager path only
+    by how the compiler evaluates the same expressions."""
+    plant = PLANTS[kind](integrator=integrator)
+    step = engine._plant_step(plant)
+    generator = torch.Generator().manual_seed(1)
+    for dtype in (torch.float32, torch.float64):
+        state = torch.randn(500, plant.n_state, generator=generator, dtype=dtype)
+        state[0, 1] = math.inf
+        shape = (500,) if plant.n_inputs == 1 else (500, plant.n_inputs)
+        u = 10 * torch.randn(shape, generator=generator, dtype=dtype)
+        inputs = u if plant.n_inputs == 1 else tuple(u.unbind(-1))
+        nxt = torch.stack(step(state.unbind(-1), inputs), -1)
+        torch.testing.assert_close(nxt, plant.step(state, u), rtol=0, atol=0, equal_nan=True)
+        if kind in CART_POLES:
+            failed = engine._failure_test(plant)
+            assert torch.equal(failed(state.unbind(-1)), plant.failed(state))
+
+
+def test_a_plant_without_fused_formulas_runs_the_kernel_around_its_own_step():
+    class Frictional(SinglePole):  # a subclass may change the physics: not the fused formulas
+        pass
+
+    plant = Frictional()
+    assert engine._class_name(plant) not in engine.FUSED_DYNAMICS
+    _, network, genomes, state0 = population("single", torch.float64, size=32)
+    kernel = engine._cart_pole_kernel(plant, network, 3)  # run eagerly: no compile
+    hidden_w, output_w = engine.kernel_weights(network, genomes)
+    state, alive = state0.t().contiguous(), ~plant.failed(state0)
+    count = torch.zeros(32, dtype=torch.int32)
+    for _ in range(100):
+        state, alive, count = kernel(state, alive, count, hidden_w, output_w, torch.tensor(3))
+    expected = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, 300)
+    torch.testing.assert_close(count.long(), expected, rtol=0, atol=0)
+
+
+def test_network_as_explicit_sums_equals_batched_mlp():
+    for outputs in (1, 2):
+        network = BatchedMLP(6, 10, outputs, output_scale=10.0, bias=0.5)
+        genomes = torch.rand(300, network.n_weights, dtype=torch.float64) * 20 - 10
+        x = torch.randn(300, 6, dtype=torch.float64)
+        hidden_w, output_w = engine.kernel_weights(network, genomes)
+        u = torch.stack(engine._network(network)(x.t().unbind(0), hidden_w, output_w), -1)
+        torch.testing.assert_close(u, network(genomes, x), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_inlined_exp_is_accurate_to_an_ulp_and_keeps_nan(dtype):
+    x = torch.linspace(-60, 60, 200_001, dtype=dtype)
+    exact = x.double().exp() if dtype == torch.float32 else x.exp()
+    relative = ((engine._exp(x).double() - exact) / exact).abs().max()
+    assert relative <= 1.0 * torch.finfo(dtype).eps  # measured 0.66 (float32), 1.0 (float64)
+    assert torch.isnan(engine._exp(torch.tensor([math.nan], dtype=dtype))).all()
+
+
+@pytest.mark.parametrize("kind", CART_POLES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_with_compilation_disabled_the_eager_path_runs_and_equals_balance_steps(
+        kind, dtype, monkeypatch):
+    monkeypatch.setenv(engine.COMPILE_ENV, "0")
+    assert not engine.compile_enabled()
+    plant, network, genomes, state0 = population(kind, dtype, size=200, seed=2, hidden=10)
+    stats = RolloutStats()
+    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS,
+                                      return_state=True, stats=stats)
+    ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
+    assert not stats.compiled and stats.calls == stats.steps and stats.batch_sizes
+    assert torch.equal(steps, ref_steps)  # the same operations: exactly equal
+    torch.testing.assert_close(state, ref_state, rtol=0, atol=0)
+
+
+def test_a_compiler_failure_warns_and_falls_back_to_eager(monkeypatch):
+    def broken(*args, **kwargs):
+        def fail(*a, **k):
+            raise RuntimeError("no C++ compiler")
+        return fail
+
+    monkeypatch.setattr(engine, "_KERNELS", {})
+    monkeypatch.setattr(torch, "compile", broken)
+    plant, network, genomes, state0 = population("double", torch.float64, size=40)
+    stats = RolloutStats()
+    with pytest.warns(RuntimeWarning, match="no C.. compiler"):
+        steps = balance_steps_fast(plant, network, genomes, state0, 300, stats=stats)
+    assert not stats.compiled
+    assert torch.equal(steps, reference(plant, network, genomes, state0, 300)[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the failure is remembered: no second try, no warning
+        balance_steps_fast(plant, network, genomes, state0, 300)
+    args = arm_population("one", torch.float64)
+    with pytest.warns(RuntimeWarning, match="no C.. compiler"):
+        assert torch.equal(tracking_error_fast(*args[:-1], torque_scale=args[-1]),
+                           arm_reference(*args))
+
+
+def test_shrinking_and_check_intervals_change_only_the_work():
+    plant, network, genomes, state0 = population("single", torch.float32, size=200, seed=3)
+    base = balance_steps_fast(plant, network, genomes, state0, 700, compile=False, shrink=0)
+    for shrink in (0.0, 0.9):
+        stats = RolloutStats()
+        steps = balance_steps_fast(plant, network, genomes, state0, 700, compile=False,
+                                   shrink=shrink, check_every=7, stats=stats)
+        assert torch.equal(steps, base)
+        assert bool(stats.batch_sizes) == (shrink > 0)
+        assert all(size % engine.ALIGN == 0 for size in stats.batch_sizes)
+
+
+def test_bad_arguments_raise():
+    plant, network, genomes, state0 = population("single", torch.float32, size=8)
+    with pytest.raises(ValueError, match="max_steps"):
+        balance_steps_fast(plant, network, genomes, state0, -1)
+    with pytest.raises(ValueError, match="4 inputs"):
+        balance_steps_fast(plant, BatchedMLP(6, 10, 1), genomes, state0, 10)
+    with pytest.raises(ValueError, match="state0 must have shape"):
+        balance_steps_fast(plant, network, genomes, state0[:4], 10)
+    with pytest.raises(ValueError, match="dtype"):
+        balance_steps_fast(plant, network, genomes, state0.double(), 10)
+    with pytest.raises(ValueError, match="steps_per_call"):
+        balance_steps_fast(plant, network, genomes, state0, 10, steps_per_call=0)
+    args = arm_population("two", torch.float32, size=4)
+    with pytest.raises(ValueError, match="torque_scale"):
+        tracking_error_fast(*args[:-1], torque_scale=[1.0, 2.0, 3.0])
+
+
+def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(engine.COMPILE_ENV, "0")  # the benchmark's mechanics, not the compiler
+    monkeypatch.setattr(rollouts, "MIN_REPS", 1)
+    monkeypatch.setattr(rollouts, "MIN_TOTAL_S", 0.0)
+    out = tmp_path / "rollouts.json"
+    rollouts.main(["--populations", "16", "--steps", "20", "--json", str(out)])
+    printed = capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert {"machine", "steps", "populations", "compiled", "rows", "ratios", "first_call_s",
+            "generation", "arms", "notes"} <= set(result)
+    methods = {(r["plant"], r["method"]) for r in result["rows"]}
+    assert {("SinglePole", "engine"), ("SinglePole", "eager"), ("DoublePole", "engine"),
+            ("DoublePole", "eager")} <= methods
+    for row in result["rows"]:
+        assert row["steps_per_s"] > 0 and row["peak_mb"] >= 0 and row["population"] == 16
+    assert {"engine_s", "eager_s", "best_steps", "mean_steps"} <= set(result["generation"])
+    assert result["generation"]["best_steps"] == result["generation"]["best_steps_eager"]
+    assert {a["recipe"] for a in result["arms"]} == {"arm1_mga.toml", "arm2_mga.toml"}
+    assert not result["compiled"] and "eager fallback" in printed
+    assert "SinglePole" in printed and "double_pole.toml generation" in printed
+
+
+@pytest.mark.parametrize("task_name, settings", [("cart_pole", dict(max_steps=300)),
+                                                 ("arm", dict(dt=0.01))])
+def test_tasks_use_the_engine_only_when_the_recipe_asks(task_name, settings, monkeypatch):
+    from neuroevo.tasks import TASKS
+
+    calls = []
+    for name in ("balance_steps_fast", "tracking_error_fast"):
+        real = getattr(engine, name)
+
+        def spy(*args, real=real, **kwargs):
+            calls.append(real.__name__)
+            return real(*args, compile=False, **kwargs)
+
+        monkeypatch.setattr(engine, name, spy)
+    eager = TASKS[task_name](**settings)
+    fused = TASKS[task_name](**settings, rollout="fused")
+    genomes = torch.rand(8, eager.n_genes, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    assert torch.equal(eager.fitness(genomes), fused.fitness(genomes))  # eager fallback: exact
+    assert len(calls) == 1
+    with pytest.raises(ValueError, match="rollout must be one of"):
+        TASKS[task_name](rollout="compiled")
