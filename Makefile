@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run test
+.PHONY: setup run test notebooks
 
 $(BIN)/neuroevo: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -18,3 +18,7 @@ run: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Every notebook at full budget, outputs written in place (each runs from notebooks/).
+notebooks: setup
+	NEUROEVO_NOTEBOOK_BUDGET=full $(BIN)/jupyter execute --inplace notebooks/[0-9][0-9]_*.ipynb

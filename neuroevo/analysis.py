@@ -1,0 +1,221 @@
+"""What the notebooks (``notebooks/*.ipynb``) share: their budget, seed studies run through
+``neuroevo.study`` and read back from the run folders, and the plots and tables they show.
+
+Every plot function draws on a matplotlib ``Axes`` it is given and returns it; a run is the
+dict ``load_runs`` makes: ``{"folder", "summary", "history"}``.
+"""
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from matplotlib.patches import Rectangle
+
+from neuroevo.recipe import load_recipe
+from neuroevo.rollout import simulate
+from neuroevo.run import resolve
+from neuroevo.study import run_study
+
+BUDGET_ENV = "NEUROEVO_NOTEBOOK_BUDGET"
+BUDGETS = ("full", "small")
+REPO = Path(__file__).resolve().parent.parent  # the notebooks find it here, wherever they run
+RECIPES = REPO / "recipes"
+
+
+def notebook_budget(environ=None):
+    """The budget a notebook runs at, from ``NEUROEVO_NOTEBOOK_BUDGET``: ``"full"`` (the
+    default: the README's studies, seeds and folders) or ``"small"`` (the test suite's runs of
+    a few seconds); anything else is a ``ValueError`` naming the variable."""
+    value = (os.environ if environ is None else environ).get(BUDGET_ENV, "full").strip().lower()
+    if value not in BUDGETS:
+        raise ValueError(f"{BUDGET_ENV} must be one of {BUDGETS}, got {value!r}")
+    return value
+
+
+def runs_folder(budget):
+    """Where a notebook's runs go: at full budget the repository's ``runs/``, the folders of
+    the README's studies (reused where they are finished); at small budget a new temporary
+    folder, so that the tests never touch ``runs/``."""
+    if budget == "full":
+        return REPO / "runs"
+    return Path(tempfile.mkdtemp(prefix="neuroevo-notebook-"))
+
+
+def display_path(path):
+    """``path`` relative to the repository where it lies inside it (as the notebooks print it)."""
+    path = Path(path)
+    return path.relative_to(REPO) if path.is_relative_to(REPO) else path
+
+
+def load_runs(folder, seeds):
+    """The finished runs ``folder/seed-<s>`` of a seed study, in the order of ``seeds``; each
+    history comes from the run's checkpoint.pt (loaded with ``weights_only=True``)."""
+    runs = []
+    for seed in seeds:
+        run_folder = Path(folder) / f"seed-{seed}"
+        if not (run_folder / "summary.json").exists():
+            raise FileNotFoundError(f"no finished run in {run_folder} (no summary.json)")
+        history = torch.load(run_folder / "checkpoint.pt", weights_only=True)["history"]
+        runs.append({"folder": run_folder, "summary": json.loads((run_folder / "summary.json").read_text()),
+                     "history": history})
+    return runs
+
+
+def study(recipe, seeds, folder, overrides=()):
+    """A seed study of ``recipe`` with ``--set``-style ``overrides`` in ``folder``: its merit
+    table and its runs. A finished study of these seeds (its study.json) is read as it is;
+    otherwise ``neuroevo.study.run_study`` runs it, reusing the seeds finished there."""
+    seeds, record = list(seeds), Path(folder) / "study.json"
+    if record.exists() and json.loads(record.read_text())["seeds"] == seeds:
+        table = json.loads(record.read_text())["table"]
+    else:
+        table = run_study(recipe, seeds, folder, list(overrides), progress=False)
+    return table, load_runs(folder, seeds)
+
+
+def run_task(folder):
+    """The task of the run in ``folder``, built from its resolved recipe.toml."""
+    return resolve(load_recipe(Path(folder) / "recipe.toml")).task
+
+
+def best_genome(folder):
+    """The best string the run in ``folder`` found (its best.pt)."""
+    return torch.load(Path(folder) / "best.pt", weights_only=True)["genome"]
+
+
+def history_array(runs, key):
+    """``(runs, generations)`` array of ``history[key]``; a run that stopped early (a
+    cart-pole at its first success) is held at its last value up to the longest run."""
+    columns = [[float(record[key]) for record in run["history"]] for run in runs]
+    length = max(map(len, columns))
+    return np.array([column + column[-1:] * (length - len(column)) for column in columns])
+
+
+def quartiles(values, axis=None):
+    """``(q25, median, q75)``, interpolated as ``neuroevo.study.merit_table`` does."""
+    return np.percentile(np.asarray(values, dtype=float), [25, 50, 75], axis=axis)
+
+
+def plot_band(ax, runs, key, label, color=None, per_generation=None):
+    """The median over ``runs`` of ``history[key]``, its interquartile range shaded, against
+    generation (counted from 0), or, given the evaluations ``per_generation``, against the
+    evaluations made up to and including each generation."""
+    values = history_array(runs, key)
+    q25, median, q75 = quartiles(values, axis=0)
+    x = np.arange(values.shape[1])
+    x = x if per_generation is None else (x + 1) * per_generation
+    (line,) = ax.plot(x, median, color=color, label=f"{label} (median, {len(runs)} seeds)")
+    ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, linewidth=0)
+    return ax
+
+
+def plot_seeds(ax, runs, key, color=None, label=None):
+    """``history[key]`` of every run against generation, one thin line each."""
+    for index, run in enumerate(runs):
+        ax.plot([float(record[key]) for record in run["history"]], color=color, lw=0.8, alpha=0.6,
+                label=label if index == 0 else None)
+    return ax
+
+
+def plot_distribution(ax, groups):
+    """``groups`` ``{label: values}`` as box plots with every value drawn as a dot."""
+    labels = list(groups)
+    ax.boxplot([groups[label] for label in labels], showfliers=False)
+    for position, label in enumerate(labels, start=1):
+        values = groups[label]
+        jitter = np.linspace(-0.12, 0.12, len(values)) if len(values) > 1 else np.zeros(len(values))
+        ax.plot(position + jitter, values, "o", alpha=0.6)
+    ax.set_xticks(range(1, len(labels) + 1), labels)
+    return ax
+
+
+def merit(table, key, spec=".3g"):
+    """A merit-table row as ``"median [q25, q75]"``, each number formatted with ``spec``."""
+    row = table[key]
+    return f"{row['median']:{spec}} [{row['q25']:{spec}}, {row['q75']:{spec}}]"
+
+
+def markdown_table(header, rows):
+    """A Markdown table (for ``IPython.display.Markdown``) from a header and rows of cells."""
+    lines = ["| " + " | ".join(map(str, header)) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(map(str, row)) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def last_improvement(history):
+    """The last generation in which the best raw fitness rose above every earlier one."""
+    best, last = -math.inf, 0
+    for generation, record in enumerate(history):
+        if record["best"] > best:
+            best, last = record["best"], generation
+    return last
+
+
+def run_means(runs, key, first=0):
+    """Each run's mean of ``history[key]`` from generation ``first`` on."""
+    return [float(np.mean([record[key] for record in run["history"][first:]])) for run in runs]
+
+
+def ablation_row(runs, reference):
+    """Table cells comparing a study's ``runs`` with the ``reference`` runs of the same seeds
+    (same seed, same initial population): best fitness median [q25, q75], median pole error,
+    the seeds where its best fitness is higher than the reference's ("-" for the reference
+    itself), median diversity and mean pm over the second half of each run, median capped
+    count a generation, median generation of the last improvement."""
+    best = [run["summary"]["best_fitness"] for run in runs]
+    beats = sum(b > run["summary"]["best_fitness"] for b, run in zip(best, reference))
+    beats = "-" if runs is reference else f"{beats}/{len(runs)}"
+    half = len(runs[0]["history"]) // 2
+    q25, median, q75 = quartiles(best)
+    return [f"{median:.3g} [{q25:.3g}, {q75:.3g}]",
+            f"{np.median([run['summary']['pole_error'] for run in runs]):.3f}",
+            beats,
+            f"{np.median(run_means(runs, 'diversity', half)):.3f}",
+            f"{np.median(run_means(runs, 'pm', half)):.3f}",
+            f"{np.median(run_means(runs, 'n_capped')):.3g}",
+            f"{np.median([last_improvement(run['history']) for run in runs]):g}"]
+
+
+def cart_trajectory(task, genome, n_steps):
+    """States ``(n_steps + 1, n_state)`` of a cart-pole task's controller ``genome`` from
+    the task's initial state, without the failure test (as the task's figures)."""
+    with torch.no_grad():
+        return simulate(task.plant, task.policy(genome.unsqueeze(0)), task.initial_state(1), n_steps)[:, 0]
+
+
+def pole_half_lengths(plant):
+    """The half-lengths (m) of a cart-pole plant's poles, in the order of its state."""
+    return [plant.l] if len(plant.angle_indices) == 1 else [plant.l1, plant.l2]
+
+
+def draw_cart(ax, state, plant):
+    """One frame of a cart-pole: the track, the cart at ``x`` and each pole hinged on the cart
+    at its angle from the vertical (positive toward +x, eqs. 10-14), drawn at full length."""
+    x = float(state[0])
+    ax.plot([-plant.track_limit, plant.track_limit], [0, 0], color="0.6", lw=1)
+    ax.add_patch(Rectangle((x - 0.2, 0), 0.4, 0.15, color="0.3"))
+    for index, half_length in zip(plant.angle_indices, pole_half_lengths(plant)):
+        theta = float(state[index])
+        ax.plot([x, x + 2 * half_length * math.sin(theta)], [0.15, 0.15 + 2 * half_length * math.cos(theta)],
+                lw=3, solid_capstyle="round")
+    ax.set_xlim(-plant.track_limit - 0.3, plant.track_limit + 0.3)
+    ax.set_ylim(-0.1, 1.3)
+    ax.set_aspect("equal")
+    ax.set_yticks([])
+    return ax
+
+
+def best_joint_angles(folder):
+    """An arm run's task and the joint angles ``(n_steps + 1, links)`` its best controller
+    produces on the task's arm (``ArmTask.joint_angles``: the true plant, with its encoders)."""
+    task = run_task(folder)
+    return task, task.joint_angles(best_genome(folder))[1]
+
+
+def arm_bp_folder(out, recipe, generations, overrides=()):
+    """The run folder ``neuroevo.benchmarks.arm_bp.run_recipe`` uses for one recipe."""
+    suffix = "".join(f"-{override.split('.', 1)[1]}" for override in overrides)
+    return Path(out) / f"{Path(recipe).stem}-g{generations}{suffix}"

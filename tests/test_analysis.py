@@ -1,0 +1,117 @@
+"""The notebooks' helpers: budget, studies read back from their folders, and plot and table
+building blocks."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from matplotlib.figure import Figure
+
+from neuroevo import analysis
+from neuroevo.analysis import (RECIPES, ablation_row, arm_bp_folder, best_joint_angles, cart_trajectory,
+                               display_path, draw_cart, history_array, last_improvement, load_runs,
+                               markdown_table, merit, notebook_budget, quartiles, run_means, run_task,
+                               runs_folder, study)
+from neuroevo.benchmarks import arm_bp
+from neuroevo.study import merit_table
+from neuroevo.tasks import CartPoleTask
+
+TINY = ["run.generations=3", "population.size=4", "task.max_steps=20", "task.figure_steps=5",
+        "run.stop_on_success=false"]
+
+
+def cart_pole_task(poles):
+    return CartPoleTask(poles=poles, max_steps=10, initial_angle=0.05)
+
+
+def fake_run(best, **extra):
+    history = [{"best": b, "pm": 0.5, "diversity": 1.0 - i / len(best), "n_capped": i % 2}
+               for i, b in enumerate(best)]
+    return {"summary": {"best_fitness": max(best), "pole_error": 0.1, **extra}, "history": history}
+
+
+def test_notebook_budget_reads_the_environment_variable():
+    assert notebook_budget({}) == "full"
+    assert notebook_budget({"NEUROEVO_NOTEBOOK_BUDGET": " Small "}) == "small"
+    with pytest.raises(ValueError, match="NEUROEVO_NOTEBOOK_BUDGET"):
+        notebook_budget({"NEUROEVO_NOTEBOOK_BUDGET": "tiny"})
+
+
+def test_full_budget_uses_the_repositorys_runs_and_small_a_new_temporary_folder():
+    assert runs_folder("full") == analysis.REPO / "runs" and (analysis.REPO / "recipes").is_dir()
+    first, second = runs_folder("small"), runs_folder("small")
+    assert first != second and first.is_dir() and not any(first.iterdir())
+    assert str(display_path(runs_folder("full") / "x")) == "runs/x" and display_path(first) == first
+    first.rmdir(), second.rmdir()
+
+
+def test_a_study_runs_once_and_is_then_read_from_its_folder(tmp_path, monkeypatch):
+    table, runs = study(RECIPES / "single_pole.toml", range(2), tmp_path / "s", TINY)
+    assert [run["summary"]["seed"] for run in runs] == [0, 1]
+    assert [len(run["history"]) for run in runs] == [3, 3] and table["generations"]["median"] == 3
+    assert run_task(runs[0]["folder"]).max_steps == 20  # the overrides reached the run's recipe
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("a finished study was run again")
+    monkeypatch.setattr(analysis, "run_study", no_run)
+    assert study(RECIPES / "single_pole.toml", [0, 1], tmp_path / "s", TINY)[0] == table
+    with pytest.raises(AssertionError, match="run again"):  # other seeds: run_study's job
+        study(RECIPES / "single_pole.toml", [0, 1, 2], tmp_path / "s", TINY)
+    with pytest.raises(FileNotFoundError, match="seed-5"):
+        load_runs(tmp_path / "s", [5])
+
+
+def test_history_array_holds_a_run_that_stopped_early_at_its_last_value():
+    values = history_array([fake_run([1.0, 2.0, 3.0]), fake_run([5.0])], "best")
+    assert values.tolist() == [[1.0, 2.0, 3.0], [5.0, 5.0, 5.0]]
+
+
+def test_quartiles_match_the_study_tables():
+    values = [0.3, 1.0, 7.0, 2.0, 2.5]
+    row = merit_table([{"x": v} for v in values])["x"]
+    assert quartiles(values).tolist() == pytest.approx([row["q25"], row["median"], row["q75"]])
+    assert merit({"x": row}, "x", ".2f") == f"{row['median']:.2f} [{row['q25']:.2f}, {row['q75']:.2f}]"
+
+
+def test_markdown_table_has_a_header_a_rule_and_a_line_a_row():
+    lines = markdown_table(["a", "b"], [[1, 2], [3, 4]]).splitlines()
+    assert lines == ["| a | b |", "| --- | --- |", "| 1 | 2 |", "| 3 | 4 |"]
+
+
+def test_last_improvement_and_ablation_row():
+    assert last_improvement(fake_run([1.0, 3.0, 3.0, 2.0])["history"]) == 1
+    reference = [fake_run([1.0, 2.0]), fake_run([1.0, 5.0])]
+    runs = [fake_run([1.0, 3.0]), fake_run([1.0, 4.0])]
+    cells = ablation_row(runs, reference)
+    assert cells[0] == "3.5 [3.25, 3.75]" and cells[2] == "1/2"  # beats seed 0 only
+    assert ablation_row(reference, reference)[2] == "-"
+    assert run_means(runs, "n_capped") == [0.5, 0.5] and run_means(runs, "diversity", 1) == [0.5, 0.5]
+
+
+def test_draw_cart_puts_each_pole_tip_at_twice_its_half_length_along_its_angle():
+    task = cart_pole_task(poles=2)
+    state = torch.tensor([0.5, 0.0, 0.3, 0.0, -0.2, 0.0])
+    ax = Figure().subplots()
+    draw_cart(ax, state, task.plant)
+    tips = [(line.get_xdata()[1], line.get_ydata()[1] - line.get_ydata()[0]) for line in ax.lines[1:]]
+    expected = [(0.5 + 2 * 0.5 * math.sin(0.3), 2 * 0.5 * math.cos(0.3)),
+                (0.5 + 2 * 0.05 * math.sin(-0.2), 2 * 0.05 * math.cos(-0.2))]
+    assert np.array(tips) == pytest.approx(np.array(expected))
+
+
+def test_cart_trajectory_starts_at_the_tasks_initial_state():
+    task = cart_pole_task(poles=1)
+    states = cart_trajectory(task, torch.zeros(task.n_genes), 20)
+    assert states.shape == (21, 4) and states[0].tolist() == pytest.approx([0, 0, 0.05, 0])
+    assert states[-1, 2] > 0.05  # no force: the pole falls on
+
+
+def test_arm_bp_folder_is_where_the_benchmark_writes_its_runs(tmp_path):
+    overrides = ["task.dt=0.01", "population.size=4"]
+    runs = arm_bp.run_recipe("arm1_mga.toml", [0], 2, tmp_path, overrides)
+    folder = arm_bp_folder(tmp_path, "arm1_mga.toml", 2, overrides) / "seed-0"
+    assert (folder / "summary.json").exists() and runs[0]["summary"]["generations"] == 2
+    task, q = best_joint_angles(folder)
+    assert q.shape == (task.n_steps + 1, 1)
+    assert np.degrees(float((q - task.q_desired).abs().max())) == pytest.approx(
+        runs[0]["summary"]["max_angle_error_deg"], rel=1e-5)

@@ -1,0 +1,102 @@
+"""Every numbered notebook runs top to bottom in a clean kernel at the small budget, from
+notebooks/ (as `make notebooks` runs them), shows its plots, and computes what it says."""
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+from neuroevo.analysis import BUDGET_ENV
+
+NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+NAMES = ["00_quickstart", "01_system_identification", "02_cart_pole", "03_robot_arm_mga_vs_bp",
+         "04_what_mga_changes"]
+# A last cell appended to each notebook prints these values of its namespace as JSON.
+PROBES = {
+    "00_quickstart": "{'first': history[0].best, 'last': history[-1].best, 'runs': str(LOG_DIR.parent)}",
+    "01_system_identification": (
+        "{'runs': str(RUNS), 'rows': [row[0] for row in rows],"
+        " 'generations': {name: [len(r['history']) for r in rs] for name, rs in runs.items()}}"),
+    "02_cart_pole": (
+        "{'runs': str(RUNS), 'rows': len(rows), 'seeds': [len(rs) for rs in runs.values()],"
+        " 'states': [len(s[0]) for _, s in trajectories.values()]}"),
+    "03_robot_arm_mga_vs_bp": (
+        "{'runs': str(OUT.parent), 'rows': [(r['arm'], r['case'], r['method'], r.get('updates')) for r in rows]}"),
+    "04_what_mga_changes": (
+        "{'runs': str(RUNS), 'conditions': len(studies),"
+        " 'capped': {label: sum(h['n_capped'] for r in rs for h in r['history']) for label, rs in ablation.items()},"
+        " 'pm': {label: sorted({h['pm'] for r in rs for h in r['history']}) for label, rs in ablation.items()}}"),
+}
+
+
+def execute(name, monkeypatch):
+    """Run notebook ``name`` at the small budget; its executed cells and its probe's values."""
+    monkeypatch.setenv(BUDGET_ENV, "small")
+    monkeypatch.setenv("NEUROEVO_COMPILE", "0")  # short rollouts: no compile to wait for
+    notebook = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+    notebook.cells.append(nbformat.v4.new_code_cell(f"import json\nprint(json.dumps({PROBES[name]}))"))
+    NotebookClient(notebook, timeout=300, kernel_name="python3",
+                   resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
+    probe = json.loads(notebook.cells[-1].outputs[0]["text"])
+    runs = Path(probe["runs"])
+    assert runs.is_relative_to(tempfile.gettempdir()), f"the small budget wrote to {runs}"
+    shutil.rmtree(runs)
+    return notebook.cells[:-1], probe
+
+
+def images(cells):
+    return sum("image/png" in output.get("data", {}) for cell in cells if cell.cell_type == "code"
+               for output in cell.outputs)
+
+
+def test_the_notebooks_are_the_numbered_five():
+    assert sorted(path.stem for path in NOTEBOOKS.glob("*.ipynb")) == NAMES
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_committed_notebook_shows_its_plots(name):
+    """What a reader sees on GitHub without running anything."""
+    assert images(nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4).cells) >= 1
+
+
+def test_quickstart_improves_the_users_network(monkeypatch):
+    cells, probe = execute("00_quickstart", monkeypatch)
+    assert probe["last"] > probe["first"]
+    assert images(cells) >= 1
+
+
+def test_system_identification_compares_the_three_algorithms(monkeypatch):
+    cells, probe = execute("01_system_identification", monkeypatch)
+    assert probe["rows"] == ["true", "nearest representable", "SGA", "ASAGA", "MGA"]
+    assert probe["generations"] == {name: [6] for name in ("SGA", "ASAGA", "MGA")}
+    assert images(cells) >= 3
+
+
+def test_cart_pole_runs_both_algorithms_on_both_tasks(monkeypatch):
+    cells, probe = execute("02_cart_pole", monkeypatch)
+    assert probe["rows"] == 4 and probe["seeds"] == [2, 2, 2, 2]
+    assert probe["states"] == [4, 4, 6, 6]  # seed 0's controllers of both tasks, simulated
+    assert images(cells) >= 4
+
+
+def test_arm_notebook_tabulates_every_case_and_bp_gets_no_gradient_from_a_black_box(monkeypatch):
+    cells, probe = execute("03_robot_arm_mga_vs_bp", monkeypatch)
+    rows = {(arm, case, method): updates for arm, case, method, updates in probe["rows"]}
+    assert len(rows) == 10
+    assert rows["2-link", "black box", "BP"] == 0  # no gradient, no update
+    assert rows["2-link", "differentiable", "BP"] == 2  # an update every step
+    assert images(cells) >= 3
+
+
+def test_the_ablation_switches_each_rule_off(monkeypatch):
+    cells, probe = execute("04_what_mga_changes", monkeypatch)
+    capped, pm = probe["capped"], probe["pm"]
+    assert capped["both (the recipe)"] > 0 and capped["capping only"] > 0
+    assert capped["adaptive pm only"] == 0 and capped["neither"] == 0
+    assert pm["capping only"] == pm["neither"] == [0.01]
+    assert len(pm["both (the recipe)"]) > 1 and len(pm["adaptive pm only"]) > 1
+    assert probe["conditions"] == 4  # the recipe and 3 ablations: the small budget's sweeps reuse them
+    assert images(cells) >= 4
