@@ -3,12 +3,15 @@
     neuroevo run RECIPE.toml [--seed N] [--out DIR] [--set section.key=value ...]
     neuroevo run RECIPE.toml --seeds 0-9 [--out DIR] [--one-at-a-time]   a seed study, its table
     neuroevo run --resume DIR
+    torchrun --nproc_per_node=N -m neuroevo run ...   the same, spread over N processes
 """
 import argparse
 import json
 import sys
+import traceback
 from pathlib import Path
 
+from neuroevo import distributed
 from neuroevo.recipe import RecipeError
 from neuroevo.run import Run
 from neuroevo.study import format_table, parse_seeds, run_study
@@ -29,19 +32,35 @@ def build_parser():
     run.add_argument("--one-at-a-time", action="store_true",
                      help="a study's seeds one after another, not evaluated together in one batch")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    commands.add_parser("bench", add_help=False,
+                        help="rollout throughput, the engine against eager torch and Gymnasium "
+                             "(options: neuroevo bench --help)")
     return parser
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if args.command == "bench":  # its options are the benchmark module's own
+        from neuroevo.benchmarks import rollouts
+        rollouts.main(rest)
+        return 0
+    if rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    with distributed.launched():  # under torchrun: the process group, for the whole command
+        return _main(args)
+
+
+def _main(args):
     try:
         if args.seeds and args.recipe and not args.resume:
             seeds = parse_seeds(args.seeds)
             out = args.out or f"runs/{Path(args.recipe).stem}-seeds{seeds[0]}-{seeds[-1]}"
             table = run_study(args.recipe, seeds, out, args.set, progress=not args.quiet,
                               together=not args.one_at_a_time)
-            print(format_table(table, f"{args.recipe}, {len(seeds)} seeds"))
-            print(f"study folder: {out}")
+            if table is not None:  # under torchrun, rank 0 alone reports
+                print(format_table(table, f"{args.recipe}, {len(seeds)} seeds"))
+                print(f"study folder: {out}")
             return 0
         if args.resume:
             run = Run.resume(args.resume, args.set)
@@ -54,6 +73,12 @@ def main(argv=None):
     except RecipeError as error:
         print(f"neuroevo: error: {error}", file=sys.stderr)
         return 2
-    print(json.dumps(summary, indent=2))
-    print(f"run folder: {run.folder}")
+    except distributed.RankFailure as error:
+        if error.__cause__ is not None:  # the rank that failed: its traceback
+            traceback.print_exception(error.__cause__)
+        print(f"neuroevo: error: {error}", file=sys.stderr)
+        return 1
+    if summary is not None:  # under torchrun, rank 0 alone reports
+        print(json.dumps(summary, indent=2))
+        print(f"run folder: {run.folder}")
     return 0

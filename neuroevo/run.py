@@ -24,18 +24,22 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from neuroevo import distributed
 from neuroevo.asaga import ASAGAOptimizer
 from neuroevo.backprop import BackpropOptimizer
+from neuroevo.cmaes import CMAESOptimizer
 from neuroevo.genomes import binary_population, population_diversity, real_population
 from neuroevo.mga import MGAOptimizer
 from neuroevo.plots import fitness_curve
+from neuroevo.random_search import RandomSearchOptimizer
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
                              check_optimizer_keys, dump_recipe, load_recipe)
 from neuroevo.sga import SGAOptimizer
 from neuroevo.tasks import TASKS
 
 OPTIMIZERS = {"sga": SGAOptimizer, "mga": MGAOptimizer, "asaga": ASAGAOptimizer,
-              "backprop": BackpropOptimizer}
+              "backprop": BackpropOptimizer, "random_search": RandomSearchOptimizer,
+              "cmaes": CMAESOptimizer}
 
 
 @dataclasses.dataclass
@@ -69,6 +73,8 @@ def resolve(recipe):
     defaults = {name: p.default for name, p in inspect.signature(optimizer_cls).parameters.items()
                 if p.kind is p.KEYWORD_ONLY and name != "generator"}
     kwargs = {**defaults, **kwargs}
+    if "init_range" in defaults and kwargs["init_range"] is None:  # random search, CMA-ES
+        kwargs["init_range"] = population.init_range  # start from the initial distribution
     if task.genome == "binary" and population.init_range is not None:
         raise RecipeError("population.init_range applies to real genomes; this task's are binary")
     if task.genome == "real" and population.init_range is None and kwargs.get("bounds") is None:
@@ -111,10 +117,17 @@ def _save_atomically(obj, path):
 
 
 class Run:
-    """A recipe's run in a folder: ``Run.start(...)`` or ``Run.resume(folder)``, then ``.run()``."""
+    """A recipe's run in a folder: ``Run.start(...)`` or ``Run.resume(folder)``, then ``.run()``.
 
-    def __init__(self, setup, folder, seed, checkpoint=None):
+    ``shard``: under torchrun, evaluate the population across the ranks, rank 0 alone writing
+    the folder (``neuroevo.distributed``); False runs it whole in this process (a study's seed).
+    """
+
+    def __init__(self, setup, folder, seed, checkpoint=None, shard=True):
         self.setup, self.folder, self.seed = setup, Path(folder), seed
+        rank, ranks = distributed.world()
+        self.shard = shard and ranks > 1
+        self.writes = not self.shard or rank == 0
         self.generator = torch.Generator().manual_seed(seed)
         self.population = initial_population(setup, self.generator)
         self.optimizer = make_optimizer(setup, self.population, self.generator)
@@ -128,28 +141,32 @@ class Run:
             self.wall_time = checkpoint["wall_time"]
 
     @classmethod
-    def start(cls, recipe_path, folder, seed=0, overrides=()):
+    def start(cls, recipe_path, folder, seed=0, overrides=(), shard=True):
         folder = Path(folder)
         if (folder / "checkpoint.pt").exists():
             raise RecipeError(f"{folder} already holds a run: pass --resume {folder}, or another --out")
-        setup = resolve(load_recipe(recipe_path, overrides))
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "recipe.toml").write_text(dump_recipe(setup.recipe))
-        return cls(setup, folder, seed)
+        run = cls(resolve(load_recipe(recipe_path, overrides)), folder, seed, shard=shard)
+        if run.writes:
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "recipe.toml").write_text(dump_recipe(run.setup.recipe))
+        return run
 
     @classmethod
-    def resume(cls, folder, overrides=()):
+    def resume(cls, folder, overrides=(), shard=True):
         folder = Path(folder)
         if not (folder / "checkpoint.pt").exists():
             raise RecipeError(f"nothing to resume: no checkpoint.pt in {folder}")
         setup = resolve(load_recipe(folder / "recipe.toml", overrides))
         checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)
-        return cls(setup, folder, checkpoint["seed"], checkpoint)
+        return cls(setup, folder, checkpoint["seed"], checkpoint, shard)
 
     def evaluate(self, fitness=None):
         """The population's fitness: the task's, or ``fitness`` computed for it elsewhere (a
         batch of several runs, or another process); counted either way."""
-        if fitness is None:
+        if fitness is None and self.shard:
+            fitness = distributed.sharded_fitness(self.setup.task.fitness, self.population,
+                                                  f"in generation {len(self.history)}")
+        elif fitness is None:
             fitness = self.setup.task.fitness(self.population)
         self.evaluations += len(fitness)
         self.last_fitness = fitness
@@ -163,8 +180,11 @@ class Run:
     def open(self, progress=True):
         """Start logging (TensorBoard from this generation on, the progress bar)."""
         start, total = len(self.history), self.setup.run.generations
-        self.writer = SummaryWriter(self.folder / "tensorboard", purge_step=start)
-        self.bar = tqdm(total=total, initial=start, disable=not progress, desc=self.folder.name)
+        self.writer = None  # under torchrun only rank 0 writes (see __init__)
+        if self.writes:
+            self.writer = SummaryWriter(self.folder / "tensorboard", purge_step=start)
+        self.bar = tqdm(total=total, initial=start, disable=not (progress and self.writes),
+                        desc=self.folder.name)
 
     def advance(self, fitness=None):
         """One generation (``fitness``: this population's, computed elsewhere), logged, and a
@@ -178,8 +198,11 @@ class Run:
             self.checkpoint()
 
     def close(self):
-        """The last checkpoint and the run folder's outputs; returns the summary."""
+        """The last checkpoint and the run folder's outputs; returns the summary (None on
+        the ranks that do not write)."""
         self.bar.close()
+        if not self.writes:
+            return None
         self.checkpoint()
         summary = self.finish(self.writer)
         self.writer.close()
@@ -202,12 +225,16 @@ class Run:
         solved = getattr(self.setup.task, "solved", None)
         if self.success_generation is None and solved is not None and solved(stats.best):
             self.success_generation = generation
+        if writer is None:
+            return
         for key, value in record.items():
             if key not in ("generation", "best_index"):
                 writer.add_scalar(f"generation/{key}", float(value), generation)
         writer.add_histogram("fitness", self.last_fitness, generation)
 
     def checkpoint(self):
+        if not self.writes:
+            return
         _save_atomically({
             "population": self.population, "optimizer": self.optimizer.state_dict(),
             "history": self.history, "evaluations": self.evaluations, "best": self.best,

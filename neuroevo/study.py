@@ -13,6 +13,9 @@ own generator, optimizer, folder and checkpoints, and a row's rollout does not d
 other rows of its batch, so every run ends exactly as the same seed run alone
 (tests/test_study.py). Optimizers that must evaluate inside their step (ASAGA judges offspring
 against parents; backpropagation needs the gradient) run their seeds one after another.
+
+Under torchrun (``neuroevo.distributed``) rank r runs the seeds ``seeds[r::N]`` of N ranks in
+the same way, writing their folders, and rank 0 gathers the summaries and writes the table.
 """
 import json
 import statistics
@@ -22,6 +25,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
+from neuroevo import distributed
 from neuroevo.recipe import RecipeError
 from neuroevo.run import Run
 
@@ -105,29 +109,43 @@ def run_together(runs, progress=True):
     return [run.close() for run in runs]
 
 
-def run_study(recipe_path, seeds, folder, overrides=(), progress=True, together=True):
-    """Run (or finish) every seed, then write and return the table. ``together``: evaluate the
-    seeds' populations in one batch where the optimizer allows it (see the module docstring)."""
-    folder, finished, pending = Path(folder), {}, []
-    begun = time.perf_counter()
+def _run_seeds(recipe_path, seeds, folder, overrides, progress, together):
+    """Run (or finish) each of ``seeds`` in this process; ``{seed: summary}``."""
+    finished, pending = {}, []
     for seed in seeds:
         run_folder = folder / f"seed-{seed}"
         if (run_folder / "summary.json").exists():
             finished[seed] = json.loads((run_folder / "summary.json").read_text())
         elif (run_folder / "checkpoint.pt").exists():
-            pending.append(Run.resume(run_folder))
+            pending.append(Run.resume(run_folder, shard=False))
         else:
-            pending.append(Run.start(recipe_path, run_folder, seed, overrides))
+            pending.append(Run.start(recipe_path, run_folder, seed, overrides, shard=False))
     if pending and together and pending[0].setup.optimizer_cls.accepts_fitness_values:
         summaries = run_together(pending, progress)
     else:
         summaries = [run.run(progress=progress) for run in pending]
     finished.update((run.seed, summary) for run, summary in zip(pending, summaries))
+    return finished
+
+
+def run_study(recipe_path, seeds, folder, overrides=(), progress=True, together=True):
+    """Run (or finish) every seed, then write and return the table (None on ranks other than
+    0). ``together``: evaluate the seeds' populations in one batch where the optimizer allows
+    it (see the module docstring)."""
+    folder, (rank, ranks) = Path(folder), distributed.world()
+    begun = time.perf_counter()
+    parts = distributed.gather_results(lambda: _run_seeds(
+        recipe_path, seeds[rank::ranks], folder, overrides, progress and rank == 0, together),
+        "in the seed study")
+    if rank != 0:
+        return None
+    finished = {seed: summary for part in parts for seed, summary in part.items()}
     summaries = [finished[seed] for seed in seeds]
     table = merit_table(summaries)
     (folder / "study.json").write_text(json.dumps(
-        {"seeds": seeds, "together": together, "wall_time_s": round(time.perf_counter() - begun, 3),
-         "table": table, "runs": summaries}, indent=2) + "\n")
+        {"seeds": seeds, "together": together, "processes": ranks,
+         "wall_time_s": round(time.perf_counter() - begun, 3), "table": table, "runs": summaries},
+        indent=2) + "\n")
     title = f"{Path(recipe_path).name}, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} runs)"
     (folder / "study.md").write_text(format_table(table, title))
     return table

@@ -1,0 +1,121 @@
+"""torchrun with 2 gloo processes on localhost: a sharded run, a sharded resume after one rank
+failed, and a seed study spread over the ranks, each ending exactly as in one process; and, in
+this process, the slices, the population fingerprint and the refusals."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from neuroevo import cli, distributed
+from neuroevo.distributed import RankFailure, fingerprint, shard_bounds, sharded_fitness
+from neuroevo.recipe import RecipeError
+from test_study import _outcome
+
+RECIPES = Path(__file__).parent.parent / "recipes"
+FAULT = Path(__file__).parent / "distributed_fault.py"
+SINGLE_POLE = [str(RECIPES / "single_pole.toml"), "--quiet", *sum((["--set", s] for s in (
+    "task.max_steps=2000", "task.figure_steps=20", "population.size=21", "run.generations=5")), [])]
+ASAGA = [str(RECIPES / "sysid_asaga.toml"), "--quiet", *sum((["--set", s] for s in (
+    "population.size=21", "run.checkpoint_every=1")), [])]
+
+
+def torchrun(*args):
+    """Launch 2 processes (gloo, a free port: never two tests on one) and wait for them."""
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
+               "--rdzv-backend=c10d", "--rdzv-endpoint=localhost:0", *map(str, args)]
+    return subprocess.run(command, capture_output=True, text=True, timeout=180,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def assert_same_end(folder, reference):
+    ours, theirs = _outcome(folder), _outcome(reference)
+    assert ours[0] == theirs[0] and torch.equal(ours[1], theirs[1]) and ours[2] == theirs[2]
+
+
+def test_shard_bounds_cover_the_population_once_in_rank_order():
+    for size, ranks in [(20, 2), (21, 2), (7, 3), (2, 4), (100, 8)]:
+        rows = [row for rank in range(ranks) for row in range(*shard_bounds(size, ranks, rank))]
+        assert rows == list(range(size))
+
+
+def test_the_fingerprint_tells_populations_apart_to_the_last_bit():
+    real = torch.rand(21, 61, generator=torch.Generator().manual_seed(0))
+    assert fingerprint(real) == fingerprint(real.clone())
+    nudged = real.clone()
+    nudged[20, 60] = torch.nextafter(nudged[20, 60], torch.tensor(2.0))
+    swapped = real[[1, 0, *range(2, 21)]]
+    assert len({fingerprint(real), fingerprint(nudged), fingerprint(swapped)}) == 3
+    bits = torch.zeros(5, 37, dtype=torch.bool)
+    assert fingerprint(bits) != fingerprint(bits.index_fill(1, torch.tensor([3]), True))
+
+
+def test_ranks_whose_populations_differ_stop(monkeypatch):
+    """Rank 0 of a faked pair whose rank 1 reports another population's fingerprint."""
+    def all_gather(out, mine):
+        out[0].copy_(mine)
+        out[1].copy_(mine)
+        out[1][-2] += 1
+    monkeypatch.setattr(distributed, "world", lambda: (0, 2))
+    monkeypatch.setattr(distributed.dist, "all_gather", all_gather)
+    with pytest.raises(RankFailure, match="populations differ in generation 4"):
+        sharded_fitness(lambda p: p.sum(1), torch.ones(6, 2), "in generation 4")
+
+
+def test_an_optimizer_that_needs_the_gradient_is_refused_under_sharding():
+    population = torch.zeros(4, 3, requires_grad=True)
+    with pytest.raises(RecipeError, match="needs the gradient of the fitness"):
+        sharded_fitness(lambda p: p.sum(1), population)
+
+
+@pytest.fixture(scope="module")
+def one_process_study(tmp_path_factory):
+    """Seeds 0-2 of SINGLE_POLE in this process: each ends exactly as that seed run alone
+    (tests/test_study.py), so seed 0 is also the reference of a single run."""
+    folder = tmp_path_factory.mktemp("one_process_study")
+    assert cli.main(["run", *SINGLE_POLE, "--seeds", "0-2", "--out", str(folder)]) == 0
+    return folder
+
+
+def test_two_processes_end_exactly_as_one(one_process_study, tmp_path):
+    done = torchrun("-m", "neuroevo", "run", *SINGLE_POLE, "--out", tmp_path / "two")
+    assert done.returncode == 0, done.stderr
+    assert_same_end(tmp_path / "two", one_process_study / "seed-0")
+    assert json.loads(done.stdout[done.stdout.index("{"):done.stdout.index("}") + 1])["generations"] == 5
+    assert done.stdout.count("run folder:") == 1  # rank 0 alone reports
+
+
+def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path):
+    """ASAGA evaluates twice a generation (parents, then offspring), each sharded: rank 1 fails
+    on its 8th evaluation, the offspring of generation 3."""
+    assert cli.main(["run", *ASAGA, "--set", "run.generations=5", "--out", str(tmp_path / "one")]) == 0
+    folder = tmp_path / "two"
+    failed = torchrun(FAULT, 1, 8, "run", *ASAGA, "--set", "run.generations=5", "--out", folder)
+    assert failed.returncode != 0
+    assert ("neuroevo: error: rank 1 of 2 failed in generation 3: PlantFailure: the plant "
+            "diverged") in failed.stderr
+    checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)  # generations 0-2, intact
+    assert checkpoint["history"] == _outcome(tmp_path / "one")[2][:3]
+    assert not (folder / "summary.json").exists()
+
+    resumed = torchrun("-m", "neuroevo", "run", "--resume", folder, "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    assert_same_end(folder, tmp_path / "one")
+
+
+def test_a_seed_study_spread_over_two_processes_ends_as_in_one(one_process_study, tmp_path):
+    """Rank 0 runs seeds 0 and 2 together in one batch, rank 1 seed 1."""
+    done = torchrun("-m", "neuroevo", "run", *SINGLE_POLE, "--seeds", "0-2", "--out", tmp_path)
+    assert done.returncode == 0, done.stderr
+    for seed in range(3):
+        assert_same_end(tmp_path / f"seed-{seed}", one_process_study / f"seed-{seed}")
+    one, two = (json.loads((folder / "study.json").read_text())
+                for folder in (one_process_study, tmp_path))
+    assert two["processes"] == 2 and one["processes"] == 1
+    for table in (one["table"], two["table"]):
+        table.pop("wall_time_s")
+    assert two["table"] == one["table"] and len({run["best_fitness"] for run in two["runs"]}) > 1
+    assert done.stdout.count("study folder:") == 1
