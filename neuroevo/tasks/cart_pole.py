@@ -1,10 +1,14 @@
-"""Cart-pole balancing, the paper's section 4.2: one pole (eqs. 10-11) or two (DESIGN.md)."""
+"""Cart-pole balancing, the paper's section 4.2: one pole (eqs. 10-11) or two (DESIGN.md), and
+the literature's standard double pole (Markov and non-Markov; recipes/double_pole_standard*.toml)."""
 import math
 from dataclasses import dataclass
 
 import torch
 
+from neuroevo import engine
+from neuroevo.engine import ROLLOUTS
 from neuroevo.controllers import BatchedMLP
+from neuroevo.generalization import N_STATES, generalization_score
 from neuroevo.plots import panels
 from neuroevo.rollout import balance_steps, simulate
 from plants import DoublePole, SinglePole
@@ -20,6 +24,20 @@ class CartPoleTask:
     ``dt`` from the paper's initial state (all zero but the first pole's angle), at most
     ``max_steps``; the task is solved when some controller balances all ``max_steps``
     (the paper's test: 100,000 steps).
+
+    The standard double-pole benchmark's settings (Wieland 1991; Gruau, Whitley and Pyeatt
+    1996; Stanley and Miikkulainen 2002), all off by default: ``cart_friction`` and
+    ``pole_friction`` (the plant's mu_c, mu_p) and ``substeps`` (integration steps per network
+    action); ``observation = "positions"``, the non-Markov variant, where the network sees only
+    the cart position and the pole angles (no velocities); and ``fitness_kind = "damping"``,
+    Gruau et al.'s fitness for it over ``eval_steps`` = 1,000 steps, f = 0.1 f1 + 0.9 f2 with
+    f1 = t / eval_steps (t the steps balanced) and f2 = 0.75 / sum over the last 100 balanced
+    states of (|x| + |x_d| + |th1| + |th1_d|), 0 when t < 100. With the damping fitness the
+    task is solved, as in the literature, when a generation's champion (its fittest, the
+    first of equals) also balances ``max_steps`` steps from the start state and then 1,000
+    steps from at least ``generalization_threshold`` of the 625 states of
+    `neuroevo.generalization` (tested in `metrics`, which the run calls with the champion
+    just before `solved`).
     """
 
     poles: int = 1
@@ -33,22 +51,56 @@ class CartPoleTask:
     integrator: str = "euler"
     dtype: str = "float32"
     figure_steps: int = 1000  # length of the plotted trajectory of the best controller
+    rollout: str = "eager"  # "eager" (neuroevo.rollout) or "fused" (neuroevo.engine)
+    cart_friction: float = 0.0  # N, the double pole's mu_c
+    pole_friction: float = 0.0  # N m s, the double pole's mu_p
+    substeps: int = 1  # integration steps of dt per network action (double pole)
+    observation: str = "state"  # "state" (Markov) or "positions" (no velocities)
+    fitness_kind: str = "steps"  # "steps" (the paper's) or "damping" (Gruau et al. 1996)
+    eval_steps: int = 1000  # the damping fitness's rollout, in network actions
+    generalization_threshold: int = 200  # the damping task's success: states of 625 balanced
 
     genome = "real"
 
     def __post_init__(self):
         if self.poles not in (1, 2):
             raise ValueError(f"poles must be 1 or 2, got {self.poles}")
-        if self.max_steps < 1 or self.figure_steps < 1:
-            raise ValueError("max_steps and figure_steps must be at least 1")
+        if self.max_steps < 1 or self.figure_steps < 1 or self.eval_steps < 100:
+            raise ValueError("max_steps and figure_steps must be at least 1, eval_steps at least 100")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
-        plant_cls = SinglePole if self.poles == 1 else DoublePole
+        for name, allowed in (("observation", ("state", "positions")), ("fitness_kind", ("steps", "damping")),
+                              ("rollout", ROLLOUTS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if not 0 <= self.generalization_threshold <= N_STATES:
+            raise ValueError(f"generalization_threshold must be in [0, 625], got {self.generalization_threshold}")
+        standard = dict(mu_c=self.cart_friction, mu_p=self.pole_friction, substeps=self.substeps)
+        if self.poles == 1 and standard != dict(mu_c=0.0, mu_p=0.0, substeps=1):
+            raise ValueError("cart_friction, pole_friction and substeps apply to the double pole (poles = 2)")
+        plant_cls, extra = (SinglePole, {}) if self.poles == 1 else (DoublePole, standard)
         self.plant = plant_cls(angle_limit=math.radians(self.angle_limit_deg),
-                               track_limit=self.track_limit, dt=self.dt, integrator=self.integrator)
+                               track_limit=self.track_limit, dt=self.dt, integrator=self.integrator,
+                               **extra)
         self.network = BatchedMLP(self.plant.n_state, self.hidden, 1, output_scale=self.force_scale)
-        self.n_genes = self.network.n_weights
+        # the observed state entries: all, or the cart position and the pole angles
+        self.inputs = tuple(range(self.plant.n_state)) if self.observation == "state" else \
+            (0,) + self.plant.angle_indices
+        self.n_genes = BatchedMLP(len(self.inputs), self.hidden, 1).n_weights
         self.torch_dtype = getattr(torch, self.dtype)
+        self._champion_results = {}  # genome bytes -> the damping task's champion test (metrics)
+        self._champion_passed = None  # this generation's champion test, for solved()
+
+    def full_weights(self, genomes):
+        """(P, n_genes) genomes as weights of ``self.network``, which sees the whole state: the
+        unobserved inputs get weight 0, so its outputs are those of the smaller network."""
+        if len(self.inputs) == self.plant.n_state:
+            return genomes
+        n_rows = len(self.inputs) * self.hidden
+        observed = genomes[:, :n_rows].view(len(genomes), len(self.inputs), self.hidden)
+        hidden = genomes.new_zeros(len(genomes), self.plant.n_state, self.hidden)
+        hidden[:, list(self.inputs)] = observed
+        return torch.cat((hidden.flatten(1), genomes[:, n_rows:]), 1)
 
     def initial_state(self, size):
         state = torch.zeros(size, self.plant.n_state, dtype=self.torch_dtype)
@@ -56,24 +108,57 @@ class CartPoleTask:
         return state
 
     def policy(self, genomes):
-        return lambda state: self.network(genomes, state).squeeze(-1)
+        weights = self.full_weights(genomes)
+        return lambda state: self.network(weights, state).squeeze(-1)
+
+    def balance(self, population, state0, n_steps):
+        """Steps each controller balances from its start state, at most ``n_steps``."""
+        if self.rollout == "fused":  # neuroevo.engine: faster, equal to round-off (see there)
+            return engine.balance_steps_fast(self.plant, self.network, self.full_weights(population),
+                                             state0, n_steps)
+        return balance_steps(self.plant, self.policy(population), state0, n_steps)
 
     def fitness(self, population):
-        steps = balance_steps(self.plant, self.policy(population), self.initial_state(len(population)),
-                              self.max_steps)
-        return steps.to(torch.float64)
+        state0 = self.initial_state(len(population))
+        if self.fitness_kind == "damping":
+            return damping_fitness(self.plant, self.policy(population), state0, self.eval_steps)
+        return self.balance(population, state0, self.max_steps).to(torch.float64)
 
     def solved(self, best_fitness):
-        return best_fitness >= self.max_steps
+        """The paper's test: the best balances ``max_steps``. With the damping fitness, the
+        literature's: the champion that `metrics` tested this generation passed."""
+        if self.fitness_kind == "steps":
+            return best_fitness >= self.max_steps
+        if self._champion_passed is None:
+            raise RuntimeError("with the damping fitness, solved() needs metrics(champion) first")
+        passed, self._champion_passed = self._champion_passed, None
+        return passed
 
     def metrics(self, genome):
-        return {}
+        """With the damping fitness, the literature's test of the generation's champion (the
+        run passes the fittest string here, then asks `solved`): the steps it balances from the
+        start state, at most ``max_steps``, and if it balances them all (and the threshold is
+        not 0), its generalization score; it passes with at least ``generalization_threshold``.
+        Results are remembered by genome, so a surviving elite is not tested again."""
+        if self.fitness_kind == "steps":
+            return {}
+        key = genome.detach().cpu().numpy().tobytes()
+        if key not in self._champion_results:
+            steps = int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])
+            result = {"champion_steps": steps}
+            if steps >= self.max_steps and self.generalization_threshold > 0:
+                result["champion_generalization"] = generalization_score(self, genome)
+            self._champion_results[key] = result
+        result = self._champion_results[key]
+        self._champion_passed = result["champion_steps"] >= self.max_steps and \
+            result.get("champion_generalization", 0) >= self.generalization_threshold
+        return result
 
     def figures(self, genome, history):
         with torch.no_grad():
             states = simulate(self.plant, self.policy(genome.unsqueeze(0)), self.initial_state(1),
                               self.figure_steps)[:, 0]
-        t = torch.arange(len(states)) * self.dt
+        t = torch.arange(len(states)) * self.dt * self.substeps
         angles = [("theta" if self.poles == 1 else f"theta{i + 1}", states[:, 2 + 2 * i])
                   for i in range(self.poles)]
         rows = [("x (m)", [("cart", states[:, 0], "-")]),
@@ -82,4 +167,27 @@ class CartPoleTask:
         return {"trajectory": panels(t, rows, xlabel="t (s)", title=title)}
 
     def summary(self, genome):
-        return {"balance_steps": int(self.fitness(genome.unsqueeze(0))[0])}
+        steps = self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)
+        return {"balance_steps": int(steps[0])}
+
+
+def damping_fitness(plant, policy, state0, n_steps):
+    """Gruau, Whitley and Pyeatt's (1996) fitness for the non-Markov double pole, (P,) float64:
+    f = 0.1 t / n_steps + 0.9 f2, t the steps balanced (at most n_steps), f2 = 0.75 / the sum of
+    |x| + |x_d| + |th1| + |th1_d| over the last 100 states before failure (the states after
+    actions t - 99 .. t; NEAT's `CartPole::evalNet` sums the same 100), and f2 = 0 for t < 100."""
+    state, alive = state0, ~plant.failed(state0)
+    steps = torch.zeros(len(state0), dtype=torch.long)
+    jiggle = torch.zeros(n_steps, len(state0), dtype=torch.float64)
+    for k in range(n_steps):
+        nxt = plant.step(state, policy(state))
+        alive = alive & ~plant.failed(nxt)
+        steps += alive
+        state = torch.where(alive.unsqueeze(-1), nxt, state)
+        jiggle[k] = state[:, :4].abs().sum(-1)
+        if not bool(alive.any()):
+            break
+    last = torch.arange(100).unsqueeze(1) + (steps - 100).clamp(min=0)  # (100, P) step indices
+    total = jiggle.gather(0, last).sum(0)
+    f2 = torch.where(steps >= 100, 0.75 / total.clamp(min=1e-300), 0.0)
+    return 0.1 * steps.double() / n_steps + 0.9 * f2

@@ -1,0 +1,45 @@
+"""The double pole's generalization test: 625 start states, 1,000 steps each.
+
+Gruau, Whitley and Pyeatt (1996, "A comparison between cellular encoding and direct encoding
+for genetic neural networks") and after them Stanley and Miikkulainen (2002, NEAT) judge a
+double-pole controller by how many of 625 start states it balances for 1,000 steps: every
+combination of 5 values of each of x, x_dot, theta1 and theta1_dot, the short pole upright and
+at rest. The values are 0.05, 0.25, 0.5, 0.75 and 0.95 of the ranges x in +-2.16 m,
+x_dot in +-1.35 m/s, theta1 in +-3.6 degrees (0.06283152 rad) and theta1_dot in +-8.6 degrees/s
+(0.15009752 rad/s): the constants of NEAT's published `pole2_epoch` (statevals x 4.32 - 2.16,
+x 2.70 - 1.35, x 0.12566304 - 0.06283152, x 0.30019504 - 0.15009752). A controller
+generalizes when it balances at least 200 of the 625. The same grid fills the four entries of
+the single pole's state.
+"""
+import itertools
+
+import torch
+
+from neuroevo import engine
+
+GRID_FRACTIONS = (0.05, 0.25, 0.5, 0.75, 0.95)
+HALF_RANGES = (2.16, 1.35, 0.06283152, 0.15009752)  # x m, x_dot m/s, theta1 rad, theta1_dot rad/s
+N_STATES = len(GRID_FRACTIONS) ** len(HALF_RANGES)  # 625
+GRID_STEPS = 1000  # steps balanced from a grid state that count a success
+GENERALIZES = 200  # successes of 625 that make a controller generalize
+
+
+def generalization_states(n_state=6, dtype=torch.float64):
+    """The 625 start states, (625, n_state): x varies slowest, theta1_dot fastest (NEAT's loop
+    order); entries after the fourth (the short pole's angle and rate) are zero."""
+    if n_state < len(HALF_RANGES):
+        raise ValueError(f"n_state must be at least {len(HALF_RANGES)}, got {n_state}")
+    values = [[f * (2 * h) - h for f in GRID_FRACTIONS] for h in HALF_RANGES]
+    grid = torch.tensor(list(itertools.product(*values)), dtype=dtype)
+    return torch.cat((grid, grid.new_zeros(len(grid), n_state - len(HALF_RANGES))), 1)
+
+
+def generalization_score(task, genome):
+    """How many of the 625 states a cart-pole task's controller (one genome, as the task's
+    population rows) balances ``GRID_STEPS`` steps from, under the task's plant and network:
+    the 625 rollouts as one batch of the fused engine (`neuroevo.engine`; eager where
+    compiling is off), since a good controller's 625,000 steps take tens of seconds eagerly."""
+    states = generalization_states(task.plant.n_state, dtype=task.torch_dtype)
+    weights = task.full_weights(genome.unsqueeze(0)).expand(len(states), -1)
+    steps = engine.balance_steps_fast(task.plant, task.network, weights, states, GRID_STEPS)
+    return int((steps >= GRID_STEPS).sum())

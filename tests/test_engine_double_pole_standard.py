@@ -1,0 +1,48 @@
+"""neuroevo.engine on the standard double pole (friction, two RK4 steps per action): the fused
+formulas against the plant's own step, and the compiled rollout against the eager one."""
+import math
+
+import pytest
+import torch
+
+from neuroevo import engine
+from neuroevo.controllers import BatchedMLP
+from neuroevo.engine import RolloutStats, balance_steps_fast
+from neuroevo.rollout import balance_steps
+from plants import DoublePole
+
+STANDARD = dict(mu_c=0.0005, mu_p=0.000002, substeps=2, angle_limit=math.radians(36.0))
+
+
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_formulas_equal_the_standard_plants_step_bit_for_bit_when_run_eagerly(integrator, dtype):
+    plant = DoublePole(integrator=integrator, **STANDARD)
+    step = engine._plant_step(plant)
+    generator = torch.Generator().manual_seed(2)
+    state = torch.randn(500, 6, generator=generator, dtype=dtype)
+    state[:50, 1] = 0.0  # the cart at rest: sgn(0) = 0, no track friction
+    u = 10 * torch.randn(500, generator=generator, dtype=dtype)
+    nxt = torch.stack(step(state.unbind(-1), u), -1)
+    assert torch.equal(nxt, plant.step(state, u))
+    assert not torch.equal(nxt, DoublePole(integrator=integrator).step(state, u))
+
+
+def test_compiled_rollout_equals_the_eager_one_on_moderate_weights():
+    """Weights uniform in [-1, 1] (moderate gains: the closed loop does not amplify
+    round-off), random start states, float64: identical failure steps, states within
+    round-off. A small kernel (3 hidden units, 2 actions a call) so that it compiles fast."""
+    plant = DoublePole(integrator="rk4", **STANDARD)
+    network = BatchedMLP(6, 3, 1, output_scale=10.0)
+    generator = torch.Generator().manual_seed(0)
+    genomes = torch.rand(64, network.n_weights, generator=generator, dtype=torch.float64) * 2 - 1
+    state0 = (torch.rand(64, 6, generator=generator, dtype=torch.float64) - 0.5) * 0.2
+    expected = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, 1499)
+    stats = RolloutStats()
+    steps, state = balance_steps_fast(plant, network, genomes, state0, 1499, steps_per_call=2,
+                                      shrink=0.0, return_state=True, stats=stats)
+    assert stats.compiled and torch.equal(steps, expected)
+    assert len(set(steps.tolist())) > 15  # failure times spread out
+    _, eager_state = balance_steps_fast(plant, network, genomes, state0, 1499, compile=False,
+                                        return_state=True)
+    torch.testing.assert_close(state, eager_state, rtol=1e-10, atol=1e-12)

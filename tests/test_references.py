@@ -1,0 +1,194 @@
+"""The reference optimizers (random search, CMA-ES through pycma), their state round trip and
+exact resume, the references table's command on a tiny budget, and the tuned recipe's seeds."""
+import io
+import json
+import tomllib
+from pathlib import Path
+
+import cma
+import numpy as np
+import pytest
+import torch
+
+from neuroevo import cli
+from neuroevo.benchmarks import references
+from neuroevo.cmaes import CMAESOptimizer
+from neuroevo.random_search import RandomSearchOptimizer
+from neuroevo.run import Run
+
+RECIPES = Path(__file__).parent.parent / "recipes"
+
+
+def sphere_fitness(population, target):
+    return lambda: 1.0 / (1.0 + ((population - target) ** 2).sum(1))
+
+
+def test_random_search_draws_every_generation_afresh_from_the_initial_range_and_learns_nothing():
+    population = torch.zeros(200, 30, dtype=torch.float64)
+    optimizer = RandomSearchOptimizer(population, init_range=(-2.0, 1.0),
+                                      generator=torch.Generator().manual_seed(0))
+    draws = []
+    for fitness in (torch.rand(200, dtype=torch.float64), torch.zeros(200, dtype=torch.float64)):
+        stats = optimizer.step(fitness)
+        draws.append(population.clone())
+        assert stats.best == float(fitness.max()) and stats.n_capped == 0
+    assert bool((draws[0] >= -2).all() and (draws[0] < 1).all())
+    samples = torch.cat(draws)  # 12,000 uniform numbers on [-2, 1): mean -0.5, sd 3 / sqrt(12)
+    assert abs(float(samples.mean()) + 0.5) < 0.03 and abs(float(samples.std()) - 3 / 12**0.5) < 0.02
+    twin = torch.zeros(200, 30, dtype=torch.float64)  # other fitness values: the same draws
+    other = RandomSearchOptimizer(twin, init_range=(-2.0, 1.0), generator=torch.Generator().manual_seed(0))
+    other.step(torch.arange(200, dtype=torch.float64))
+    assert torch.equal(twin, draws[0])
+
+
+def test_cmaes_is_pycma_told_the_negated_fitness():
+    """The wrapper's populations are those of a CMAEvolutionStrategy driven by hand with the
+    same seed, x0, sigma0 and draws: the algorithm is pycma's, not a reimplementation."""
+    population = torch.zeros(12, 5, dtype=torch.float64)
+    optimizer = CMAESOptimizer(population, sigma0=0.3, init_range=(-1.0, 1.0),
+                               generator=torch.Generator().manual_seed(1))
+    rng = np.random.default_rng(optimizer.seed)
+    es = cma.CMAEvolutionStrategy(np.zeros(5), 0.3, {"popsize": 12, "verbose": -9, "verb_log": 0,
+                                                     "randn": lambda n, d: rng.standard_normal((n, d))})
+    target = torch.linspace(-0.5, 0.5, 5, dtype=torch.float64)
+    for _ in range(5):
+        asked = es.ask()
+        assert torch.equal(population, torch.tensor(np.array(asked)))
+        fitness = sphere_fitness(population, target)()
+        optimizer.step(fitness)
+        es.tell(asked, (-fitness).tolist())
+
+
+def test_cmaes_maximizes():
+    """A 20-D shifted sphere, fitness 1 / (1 + |x - t|^2), 60 generations of 16: from about 0.1
+    to above 0.9 (seed 0; measured 0.99)."""
+    population = torch.zeros(16, 20, dtype=torch.float64)
+    optimizer = CMAESOptimizer(population, sigma0=0.5, init_range=(-1.0, 1.0),
+                               generator=torch.Generator().manual_seed(0))
+    target = torch.linspace(-1, 1, 20, dtype=torch.float64)
+    first = optimizer.step(sphere_fitness(population, target))
+    for _ in range(59):
+        last = optimizer.step(sphere_fitness(population, target))
+    assert first.best < 0.2 and last.best > 0.9 and optimizer.sigma < 0.5
+
+
+@pytest.mark.parametrize("make", [
+    lambda p, g: RandomSearchOptimizer(p, init_range=(-1.0, 1.0), generator=g),
+    lambda p, g: CMAESOptimizer(p, sigma0=0.4, init_range=(-1.0, 1.0), generator=g),
+], ids=["random_search", "cmaes"])
+def test_state_dict_loads_weights_only_and_continues_exactly(make):
+    target = torch.linspace(-1, 1, 7, dtype=torch.float64)
+    pieces = [torch.zeros(10, 3, dtype=torch.float64), torch.zeros(10, 2, 2, dtype=torch.float64)]
+
+    def fitness(pieces):
+        flat = torch.cat([p.reshape(10, -1) for p in pieces], 1)
+        return sphere_fitness(flat, target)
+
+    optimizer = make(pieces, torch.Generator().manual_seed(3))
+    for _ in range(4):
+        optimizer.step(fitness(pieces))
+    buffer = io.BytesIO()
+    torch.save({"optimizer": optimizer.state_dict(), "population": [p.clone() for p in pieces]}, buffer)
+    buffer.seek(0)
+    saved = torch.load(buffer, weights_only=True)
+    for _ in range(5):
+        expected = optimizer.step(fitness(pieces))
+    copy = [torch.full_like(p, 7.0) for p in pieces]
+    resumed = make(copy, torch.Generator().manual_seed(99))
+    for p, q in zip(copy, saved["population"]):
+        p.copy_(q)
+    resumed.load_state_dict(saved["optimizer"])
+    for _ in range(5):
+        got = resumed.step(fitness(copy))
+    assert got == expected and all(map(torch.equal, copy, pieces))
+
+
+def test_bad_hyperparameters_and_fitness_raise_naming_them():
+    population = torch.zeros(8, 3)
+    with pytest.raises(ValueError, match="sigma0"):
+        CMAESOptimizer(population, sigma0=0.0)
+    with pytest.raises(ValueError, match="init_range"):
+        RandomSearchOptimizer(population, init_range=(1.0, -1.0))
+    with pytest.raises(ValueError, match="init_range"):
+        RandomSearchOptimizer(population)
+    with pytest.raises(ValueError, match="leading dimension"):
+        RandomSearchOptimizer([population, torch.zeros(7, 3)], init_range=(0, 1))
+    optimizer = RandomSearchOptimizer(population, init_range=(0, 1))
+    with pytest.raises(ValueError, match="non-finite"):
+        optimizer.step(torch.tensor([float("nan")] + [0.0] * 7))
+    with pytest.raises(ValueError, match="shape"):
+        optimizer.step(torch.zeros(3))
+
+
+def test_a_cmaes_run_resumed_after_its_checkpoint_ends_as_an_uninterrupted_one(tmp_path):
+    recipe = "double_pole_cmaes.toml"
+    overrides = ["population.size=8", "run.generations=6", "run.checkpoint_every=3",
+                 "task.max_steps=300", "run.stop_on_success=false"]
+    straight = Run.start(RECIPES / recipe, tmp_path / "straight", seed=2, overrides=overrides)
+    expected = straight.run(progress=False)
+    part = Run.start(RECIPES / recipe, tmp_path / "part", seed=2,
+                     overrides=overrides[:1] + ["run.generations=3"] + overrides[2:])
+    part.run(progress=False)
+    (tmp_path / "part" / "summary.json").unlink()
+    assert cli.main(["run", "--resume", str(tmp_path / "part"), "--quiet", "--set", "run.generations=6"]) == 0
+    got = json.loads((tmp_path / "part" / "summary.json").read_text())
+    ends = [torch.load(tmp_path / name / "checkpoint.pt", weights_only=True) for name in ("straight", "part")]
+    assert torch.equal(ends[0]["population"], ends[1]["population"])
+    assert [h["best"] for h in ends[0]["history"]] == [h["best"] for h in ends[1]["history"]]
+    assert got["best_fitness"] == expected["best_fitness"] and got["generations"] == 6
+
+
+def test_cmaes_runs_interleaved_step_for_step_end_as_each_alone():
+    """What a study evaluating seeds together (neuroevo.study.run_together) relies on: each
+    optimizer's draws come from its own generator, no global random state."""
+    target = torch.linspace(-1, 1, 6, dtype=torch.float64)
+
+    def make(seed):
+        population = torch.zeros(8, 6, dtype=torch.float64)
+        return population, CMAESOptimizer(population, sigma0=0.5, generator=torch.Generator().manual_seed(seed))
+
+    alone = []
+    for seed in (0, 1):
+        population, optimizer = make(seed)
+        for _ in range(6):
+            optimizer.step(sphere_fitness(population, target))
+        alone.append(population)
+    pairs = [make(0), make(1)]
+    for _ in range(6):
+        np.random.seed(123)  # global numpy state is neither read nor needed
+        for population, optimizer in pairs:
+            optimizer.step(sphere_fitness(population, target))
+    assert all(torch.equal(a, p) for a, (p, _) in zip(alone, pairs))
+
+
+def test_the_table_command_runs_on_a_tiny_budget(tmp_path, monkeypatch):
+    """One of the four tasks (the paper's single pole: the others' recipes have their own
+    smoke runs in tests/test_run.py), every optimizer, one seed of 2 generations of 8."""
+    scored = []  # the generalization test has its own tests (tests/test_generalization.py)
+    monkeypatch.setattr(references, "generalization_score",
+                        lambda task, genome: scored.append(genome.shape) or 7)
+    tasks = {k: v for k, v in references.TASKS.items() if "single" in k}
+    monkeypatch.setattr(references, "TASKS", tasks)
+    out = tmp_path / "refs"
+    assert references.main(["--seeds", "0", "--out", str(out), "--tiny"]) == 0
+    table = json.loads((out / "table.json").read_text())
+    rows = table["rows"]
+    assert {(r["task"], r["optimizer"]) for r in rows} == {
+        (task, optimizer) for task in tasks for optimizer in ("MGA", "SGA", "random search", "CMA-ES")}
+    for row in rows:
+        assert row["seeds"] == [0] and row["runs"] == 1 and 0 <= row["success_rate"] <= 1
+        assert row["generalization"] == [7] and row["budget_evaluations"] == 2 * 8
+    assert scored == [(61,)] * 4  # one solution a run, of the single pole's 61 weights
+    text = (out / "table.md").read_text()
+    assert "12,600" in text and "3,800" in text and "3,600" in text and "Stanley" in text
+
+
+def test_the_tuned_recipe_is_reported_on_seeds_it_was_not_tuned_on():
+    tuned = (RECIPES / "double_pole_tuned.toml").read_text()
+    assert set(references.TUNING_SEEDS).isdisjoint(references.REPORT_SEEDS)
+    assert len(references.REPORT_SEEDS) >= 20
+    declared = next(line for line in tuned.splitlines() if line.startswith("# tuning seeds:"))
+    assert declared.split(":", 1)[1].strip() == references.seed_text(references.TUNING_SEEDS)
+    optimizer = tomllib.loads(tuned)["optimizer"]
+    for key, (lo, hi) in references.RECOMMENDED.items():  # the paper's recommended ranges
+        assert lo <= optimizer[key] <= hi
