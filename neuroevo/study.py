@@ -7,8 +7,11 @@ the success rate where the task has a success test. Running the same command aga
 seeds already finished and resumes the others from their checkpoints.
 
 The seeds run together (``run_together``): each generation the populations of every unfinished
-run are evaluated in one batch, which costs about one run of R times the population rather than
-R runs, since a batched rollout's cost is mostly per step, not per individual. Each run keeps its
+run are evaluated in one batch, one rollout of R times the population rather than R rollouts.
+What that saves depends on the rollout: with the fused engine the README's 10-seed double-pole
+study takes 222 s against 855 s one seed at a time; with the eager rollout it saves nothing
+there (863 s), since a generation lasts as long as its longest balancing controller and the
+seeds' long rollouts seldom coincide. Each run keeps its
 own generator, optimizer, folder and checkpoints, and a row's rollout does not depend on the
 other rows of its batch, so every run ends exactly as the same seed run alone
 (tests/test_study.py). Optimizers that must evaluate inside their step (ASAGA judges offspring
