@@ -177,8 +177,8 @@ def damping_fitness(plant, policy, state0, n_steps):
     |x| + |x_d| + |th1| + |th1_d| over the last 100 states before failure (the states after
     actions t - 99 .. t; NEAT's `CartPole::evalNet` sums the same 100), and f2 = 0 for t < 100."""
     state, alive = state0, ~plant.failed(state0)
-    steps = torch.zeros(len(state0), dtype=torch.long)
-    jiggle = torch.zeros(n_steps, len(state0), dtype=torch.float64)
+    steps = torch.zeros(len(state0), dtype=torch.long, device=state0.device)
+    jiggle = torch.zeros(n_steps, len(state0), dtype=torch.float64, device=state0.device)
     for k in range(n_steps):
         nxt = plant.step(state, policy(state))
         alive = alive & ~plant.failed(nxt)
@@ -187,7 +187,7 @@ def damping_fitness(plant, policy, state0, n_steps):
         jiggle[k] = state[:, :4].abs().sum(-1)
         if not bool(alive.any()):
             break
-    last = torch.arange(100).unsqueeze(1) + (steps - 100).clamp(min=0)  # (100, P) step indices
+    last = torch.arange(100, device=state0.device).unsqueeze(1) + (steps - 100).clamp(min=0)  # (100, P) step indices
     total = jiggle.gather(0, last).sum(0)
     f2 = torch.where(steps >= 100, 0.75 / total.clamp(min=1e-300), 0.0)
     return 0.1 * steps.double() / n_steps + 0.9 * f2
