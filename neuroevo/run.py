@@ -25,21 +25,12 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from neuroevo import distributed
-from neuroevo.asaga import ASAGAOptimizer
-from neuroevo.backprop import BackpropOptimizer
-from neuroevo.cmaes import CMAESOptimizer
+from neuroevo.analysis.plots import fitness_curve
 from neuroevo.genomes import binary_population, population_diversity, real_population
-from neuroevo.mga import MGAOptimizer
-from neuroevo.plots import fitness_curve
-from neuroevo.random_search import RandomSearchOptimizer
+from neuroevo.optim import OPTIMIZERS
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
                              check_optimizer_keys, dump_recipe, load_recipe)
-from neuroevo.sga import SGAOptimizer
 from neuroevo.tasks import TASKS
-
-OPTIMIZERS = {"sga": SGAOptimizer, "mga": MGAOptimizer, "asaga": ASAGAOptimizer,
-              "backprop": BackpropOptimizer, "random_search": RandomSearchOptimizer,
-              "cmaes": CMAESOptimizer}
 
 
 @dataclasses.dataclass

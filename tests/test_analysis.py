@@ -7,8 +7,8 @@ import pytest
 import torch
 from matplotlib.figure import Figure
 
-from neuroevo import analysis
-from neuroevo.analysis import (RECIPES, ablation_row, arm_bp_folder, best_joint_angles, cart_trajectory,
+from neuroevo.analysis import studies as analysis
+from neuroevo.analysis.studies import (RECIPES, ablation_row, arm_bp_folder, best_joint_angles, cart_trajectory,
                                display_path, draw_cart, history_array, last_improvement, load_runs,
                                markdown_table, merit, notebook_budget, quartiles, run_means, run_task,
                                runs_folder, study)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from neuroevo import ASAGAOptimizer, binary_population, real_population
-from neuroevo.asaga import adaptive_probability, metropolis_accept
+from neuroevo.optim.asaga import adaptive_probability, metropolis_accept
 from neuroevo.benchmarks.functions import onemax
 
 

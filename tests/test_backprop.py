@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from neuroevo.backprop import BackpropOptimizer, NoGradientError
+from neuroevo.optim.backprop import BackpropOptimizer, NoGradientError
 from neuroevo.recipe import RecipeError
-from neuroevo.rollout import tracking_error
+from neuroevo.rollouts.eager import tracking_error
 from neuroevo.run import Run
 from neuroevo.tasks.arm import ArmTask
 from plants import TwoLinkArm

@@ -1,4 +1,4 @@
-"""neuroevo.engine: the fused rollouts against the plain eager path.
+"""neuroevo.rollouts.engine: the fused rollouts against the plain eager path.
 
 Compiling a kernel takes seconds with a warm torch cache and tens of seconds without one, so
 the compiled path is checked on small kernels (3 hidden units, 2 steps a call) and few of
@@ -15,11 +15,11 @@ import warnings
 import pytest
 import torch
 
-from neuroevo import engine
+from neuroevo.rollouts import engine
 from neuroevo.benchmarks import rollouts
 from neuroevo.controllers import BatchedMLP
-from neuroevo.engine import RolloutStats, balance_steps_fast, tracking_error_fast
-from neuroevo.rollout import balance_steps, quintic_path, tracking_error
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, tracking_error_fast
+from neuroevo.rollouts.eager import balance_steps, quintic_path, tracking_error
 from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
 
 CART_POLES = {"single": SinglePole, "double": DoublePole}
@@ -56,7 +56,7 @@ def population(kind, dtype, size=64, seed=0, hidden=3):
 
     The weights are uniform in [-1, 1], not the paper's [-10, 10]: such high-gain random
     controllers make the closed loop chaotic, and there a 1-ulp difference between the
-    compiled and the eager sin or exp can move a failure by a few steps (`neuroevo.engine`)."""
+    compiled and the eager sin or exp can move a failure by a few steps (`neuroevo.rollouts.engine`)."""
     plant = CART_POLES[kind]()
     network = BatchedMLP(plant.n_state, hidden, 1, output_scale=10.0)
     generator = torch.Generator().manual_seed(seed)

@@ -1,14 +1,14 @@
-"""neuroevo.engine on the standard double pole (friction, two RK4 steps per action): the fused
+"""neuroevo.rollouts.engine on the standard double pole (friction, two RK4 steps per action): the fused
 formulas against the plant's own step, and the compiled rollout against the eager one."""
 import math
 
 import pytest
 import torch
 
-from neuroevo import engine
+from neuroevo.rollouts import engine
 from neuroevo.controllers import BatchedMLP
-from neuroevo.engine import RolloutStats, balance_steps_fast
-from neuroevo.rollout import balance_steps
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast
+from neuroevo.rollouts.eager import balance_steps
 from plants import DoublePole
 
 STANDARD = dict(mu_c=0.0005, mu_p=0.000002, substeps=2, angle_limit=math.radians(36.0))

@@ -4,8 +4,8 @@ import itertools
 import pytest
 import torch
 
-from neuroevo import engine
-from neuroevo.generalization import GRID_STEPS, generalization_score, generalization_states
+from neuroevo.rollouts import engine
+from neuroevo.tasks.generalization import GRID_STEPS, generalization_score, generalization_states
 from neuroevo.tasks.cart_pole import CartPoleTask
 
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from neuroevo import MGAOptimizer
-from neuroevo.mga import cap_fitness, next_mutation_probability
+from neuroevo.optim.mga import cap_fitness, next_mutation_probability
 
 
 def test_capping_at_above_and_below_k_times_mean():

@@ -9,7 +9,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
-from neuroevo.analysis import BUDGET_ENV
+from neuroevo.analysis.studies import BUDGET_ENV
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 NAMES = ["00_quickstart", "01_system_identification", "02_cart_pole", "03_robot_arm_mga_vs_bp",

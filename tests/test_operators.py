@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from neuroevo.operators import mutate, mutation_mask, one_point_crossover, reproduce, roulette_select
+from neuroevo.optim.operators import mutate, mutation_mask, one_point_crossover, reproduce, roulette_select
 
 
 def test_roulette_frequencies_are_proportional_to_fitness():

@@ -12,8 +12,8 @@ import torch
 
 from neuroevo import cli
 from neuroevo.benchmarks import references
-from neuroevo.cmaes import CMAESOptimizer
-from neuroevo.random_search import RandomSearchOptimizer
+from neuroevo.optim.cmaes import CMAESOptimizer
+from neuroevo.optim.random_search import RandomSearchOptimizer
 from neuroevo.run import Run
 
 RECIPES = Path(__file__).parent.parent / "recipes"

@@ -1,11 +1,11 @@
-"""neuroevo.rollout: balance_steps on the cart-poles, tracking_error on the arms."""
+"""neuroevo.rollouts.eager: balance_steps on the cart-poles, tracking_error on the arms."""
 
 import math
 
 import pytest
 import torch
 
-from neuroevo.rollout import balance_steps, quintic_path, tracking_error
+from neuroevo.rollouts.eager import balance_steps, quintic_path, tracking_error
 from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
 
 

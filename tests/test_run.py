@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from neuroevo import cli
-from neuroevo.run import OPTIMIZERS, Run
+from neuroevo.optim import OPTIMIZERS
+from neuroevo.run import Run
 
 RECIPES = Path(__file__).parent.parent / "recipes"
 # Tiny budgets: the point is that every recipe runs end to end, not what it finds.

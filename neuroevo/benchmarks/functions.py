@@ -16,8 +16,8 @@ import statistics
 import torch
 
 from neuroevo.genomes import binary_population, real_population
-from neuroevo.mga import MGAOptimizer
-from neuroevo.sga import SGAOptimizer
+from neuroevo.optim.mga import MGAOptimizer
+from neuroevo.optim.sga import SGAOptimizer
 
 SHIFT = 1.5
 REAL_BOUNDS = (-5.12, 5.12)

@@ -10,7 +10,7 @@ random search, CMA-ES; MGA tuned on the standard Markov task), a seed study
 optimizer's ``[optimizer]`` table swapped in and the row's budget of generations. A row
 gives the evaluations to solve (controller rollouts up to and including the first
 generation whose success test passes: median and quartiles over the solved runs), the
-success rate within the budget, and the generalization score (`neuroevo.generalization`) of
+success rate within the budget, and the generalization score (`neuroevo.tasks.generalization`) of
 each run's solution (the solving champion, or the best controller of an unsolved run). The
 run time is the runs' time in generations, summed (on a shared machine it includes the time
 other jobs held the processor).
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-from neuroevo.generalization import generalization_score
+from neuroevo.tasks.generalization import generalization_score
 from neuroevo.recipe import dump_recipe, load_recipe
 from neuroevo.run import resolve
 from neuroevo.study import parse_seeds, run_study

@@ -8,9 +8,9 @@ For SinglePole (4-10-1 network) and DoublePole (6-10-1), the paper's networks
 start states (0, 0, 0.1, 0) and (0, 0, 2.5 deg, 0, 0, 0)), at each population P, in this one
 process and one after the other:
 
-- ``engine``: `neuroevo.engine.balance_steps_fast` (the fused compiled step, or its eager
+- ``engine``: `neuroevo.rollouts.engine.balance_steps_fast` (the fused compiled step, or its eager
   fallback when NEUROEVO_COMPILE=0; the table says which);
-- ``eager``: `neuroevo.rollout.balance_steps` with the network as the policy (bmm network,
+- ``eager``: `neuroevo.rollouts.eager.balance_steps` with the network as the policy (bmm network,
   the plant's own `step`);
 - ``gymnasium`` (single pole only, skipped with a note when gymnasium is not installed):
   `gymnasium.envs.classic_control.cartpole.CartPoleVectorEnv` (numpy) with `tau = 0.01` (the
@@ -35,12 +35,12 @@ counts the Python objects made meanwhile). It counts the buffers a rollout makes
 (state, weights laid out for the kernel, temporaries), not the process's resident size.
 
 The arm rows time the fitness of `recipes/arm1_mga.toml` and `arm2_mga.toml` (population
-100, 1,000 steps, from a random population): `neuroevo.engine.tracking_error_fast` against
+100, 1,000 steps, from a random population): `neuroevo.rollouts.engine.tracking_error_fast` against
 the eager `tracking_error`, with the largest relative difference between the two.
 
 The agreement rows count, for 2,000 of the paper's random controllers per plant (float32,
 3,000 steps), the failure steps where the engine and `balance_steps` differ (see
-`neuroevo.engine` on why some do).
+`neuroevo.rollouts.engine` on why some do).
 
 The generation row times one full generation of `recipes/double_pole.toml` (population
 100, the MGA step included) from a random initial population (seed 0), with the engine and
@@ -68,8 +68,8 @@ from pathlib import Path
 import torch
 
 from neuroevo.controllers import BatchedMLP
-from neuroevo.engine import RolloutStats, balance_steps_fast, compile_enabled
-from neuroevo.rollout import balance_steps
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, compile_enabled
+from neuroevo.rollouts.eager import balance_steps
 from plants import DoublePole, SinglePole
 
 NO_FAIL = dict(track_limit=1e9, angle_limit=1e6)  # so every individual runs every step
@@ -230,7 +230,7 @@ def arms(notes):
     """The arm fitness of recipes/arm1_mga.toml and arm2_mga.toml (population 100, 1,000
     steps) from a random population: `tracking_error_fast` against the eager
     `tracking_error`, each the best of repeated runs after a warm-up (compile) call."""
-    from neuroevo.engine import tracking_error_fast
+    from neuroevo.rollouts.engine import tracking_error_fast
     from neuroevo.recipe import load_recipe
     from neuroevo.run import initial_population, resolve
 

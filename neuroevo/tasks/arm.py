@@ -4,11 +4,11 @@ from dataclasses import dataclass, field
 
 import torch
 
-from neuroevo import engine
-from neuroevo.engine import ROLLOUTS
+from neuroevo.rollouts import engine
+from neuroevo.rollouts.engine import ROLLOUTS
 from neuroevo.controllers import BatchedMLP
-from neuroevo.plots import panels
-from neuroevo.rollout import quintic_path, tracking_error
+from neuroevo.analysis.plots import panels
+from neuroevo.rollouts.eager import quintic_path, tracking_error
 from plants import OneLinkArm, TwoLinkArm
 
 
@@ -22,7 +22,7 @@ class ArmTask:
     fitness is eq. (20) read as ``1 / integral (sum_i e_i^2 + e_i_dot^2) dt``; a trajectory
     that diverges scores 0. The arm starts on the path (zero initial errors, as the paper).
 
-    Three settings make the constrained cases where backpropagation (``neuroevo.backprop``)
+    Three settings make the constrained cases where backpropagation (``neuroevo.optim.backprop``)
     gets no gradient or a wrong one while MGA needs only the rollouts' values; their defaults
     are the plain, fully differentiable arm above:
 
@@ -50,7 +50,7 @@ class ArmTask:
     black_box: bool = False
     encoder_resolution: float = 0.0  # rad; 0 reads exact angles and rates
     model_mass_factor: float = 1.0  # nominal model's link masses / the true plant's
-    rollout: str = "eager"  # "eager" (neuroevo.rollout) or "fused" (neuroevo.engine)
+    rollout: str = "eager"  # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
 
     genome = "real"
 
@@ -101,7 +101,7 @@ class ArmTask:
     def fitness(self, population):
         if self.needs_reference_rollout(population):  # gradients, or a constrained case: below
             return (1 / self.training_error_integral(population)).to(torch.float64)
-        if self.rollout == "fused":  # neuroevo.engine: faster, equal to round-off (see there)
+        if self.rollout == "fused":  # neuroevo.rollouts.engine: faster, equal to round-off (see there)
             error = engine.tracking_error_fast(
                 self.plant, self.network, population.detach(), self.q_desired[:-1],
                 self.qd_desired[:-1], self.initial_state(len(population)), self.n_steps,

@@ -5,12 +5,12 @@ from dataclasses import dataclass
 
 import torch
 
-from neuroevo import engine
-from neuroevo.engine import ROLLOUTS
+from neuroevo.rollouts import engine
+from neuroevo.rollouts.engine import ROLLOUTS
 from neuroevo.controllers import BatchedMLP
-from neuroevo.generalization import N_STATES, generalization_score
-from neuroevo.plots import panels
-from neuroevo.rollout import balance_steps, simulate
+from neuroevo.tasks.generalization import N_STATES, generalization_score
+from neuroevo.analysis.plots import panels
+from neuroevo.rollouts.eager import balance_steps, simulate
 from plants import DoublePole, SinglePole
 
 
@@ -36,7 +36,7 @@ class CartPoleTask:
     task is solved, as in the literature, when a generation's champion (its fittest, the
     first of equals) also balances ``max_steps`` steps from the start state and then 1,000
     steps from at least ``generalization_threshold`` of the 625 states of
-    `neuroevo.generalization` (tested in `metrics`, which the run calls with the champion
+    `neuroevo.tasks.generalization` (tested in `metrics`, which the run calls with the champion
     just before `solved`).
     """
 
@@ -51,7 +51,7 @@ class CartPoleTask:
     integrator: str = "euler"
     dtype: str = "float32"
     figure_steps: int = 1000  # length of the plotted trajectory of the best controller
-    rollout: str = "eager"  # "eager" (neuroevo.rollout) or "fused" (neuroevo.engine)
+    rollout: str = "eager"  # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
     cart_friction: float = 0.0  # N, the double pole's mu_c
     pole_friction: float = 0.0  # N m s, the double pole's mu_p
     substeps: int = 1  # integration steps of dt per network action (double pole)
@@ -113,7 +113,7 @@ class CartPoleTask:
 
     def balance(self, population, state0, n_steps):
         """Steps each controller balances from its start state, at most ``n_steps``."""
-        if self.rollout == "fused":  # neuroevo.engine: faster, equal to round-off (see there)
+        if self.rollout == "fused":  # neuroevo.rollouts.engine: faster, equal to round-off (see there)
             return engine.balance_steps_fast(self.plant, self.network, self.full_weights(population),
                                              state0, n_steps)
         return balance_steps(self.plant, self.policy(population), state0, n_steps)

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 import torch
 
 from neuroevo.genomes import BinaryEncoding, BinaryField
-from neuroevo.plots import panels
+from neuroevo.analysis.plots import panels
 from plants import ARXSystem
 from plants.arx import PARAMETER_NAMES
 

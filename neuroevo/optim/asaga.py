@@ -4,8 +4,8 @@ import math
 
 import torch
 
-from neuroevo.genetic import GenerationStats, GeneticOptimizer, check_range
-from neuroevo.operators import mutate, mutation_mask, one_point_crossover, roulette_select
+from neuroevo.optim.base import GenerationStats, GeneticOptimizer, check_range
+from neuroevo.optim.operators import mutate, mutation_mask, one_point_crossover, roulette_select
 
 
 def adaptive_probability(f, f_max, f_mean, high, low):

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
-from neuroevo.genetic import GenerationStats, check_range
+from neuroevo.optim.base import GenerationStats, check_range
 from neuroevo.genomes import check_bounds
 
 LOSSES = {

@@ -15,13 +15,13 @@ import torch
 from matplotlib.patches import Rectangle
 
 from neuroevo.recipe import load_recipe
-from neuroevo.rollout import simulate
+from neuroevo.rollouts.eager import simulate
 from neuroevo.run import resolve
 from neuroevo.study import run_study
 
 BUDGET_ENV = "NEUROEVO_NOTEBOOK_BUDGET"
 BUDGETS = ("full", "small")
-REPO = Path(__file__).resolve().parent.parent  # the notebooks find it here, wherever they run
+REPO = Path(__file__).resolve().parents[2]  # the notebooks find it here, wherever they run
 RECIPES = REPO / "recipes"
 
 

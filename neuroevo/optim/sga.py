@@ -1,7 +1,7 @@
 """The simple genetic algorithm of the paper's section 2."""
 import torch
 
-from neuroevo.genetic import GeneticOptimizer, check_range
+from neuroevo.optim.base import GeneticOptimizer, check_range
 
 
 class SGAOptimizer(GeneticOptimizer):

@@ -1,7 +1,7 @@
 """The paper's modified genetic algorithm (MGA), section 3: eqs. (1) and (2) with elitism."""
 import torch
 
-from neuroevo.genetic import GeneticOptimizer, check_count, check_range
+from neuroevo.optim.base import GeneticOptimizer, check_count, check_range
 
 
 def cap_fitness(fitness, k):

@@ -1,7 +1,7 @@
 """Random search, the reference with no learning, and the ask/evaluate/tell base it shares with
-CMA-ES (`neuroevo.cmaes`).
+CMA-ES (`neuroevo.optim.cmaes`).
 
-Both are shaped like the genetic optimizers (`neuroevo.genetic`): the first argument is a
+Both are shaped like the genetic optimizers (`neuroevo.optim.base`): the first argument is a
 ``(P, ...)`` tensor or an iterable of them (row ``i`` of every tensor, flattened and laid end to
 end, is individual ``i``); ``step(fitness)`` takes the current population's fitness (to
 MAXIMIZE, a ``(P,)`` tensor or a closure returning one), hands it to the algorithm (the
@@ -12,7 +12,7 @@ values (``torch.load(..., weights_only=True)``) and a loaded one continues exact
 """
 import torch
 
-from neuroevo.genetic import GenerationStats
+from neuroevo.optim.base import GenerationStats
 from neuroevo.genomes import check_bounds
 
 

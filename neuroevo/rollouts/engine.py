@@ -1,10 +1,10 @@
 """A fast rollout engine: the whole closed-loop step of a population fused into one kernel.
 
 - `balance_steps_fast(plant, network, genomes, state0, max_steps)` returns what
-  `neuroevo.rollout.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0,
+  `neuroevo.rollouts.eager.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0,
   max_steps)` returns: the paper's cart-pole fitness, in steps.
 - `tracking_error_fast(plant, network, genomes, q_desired, qd_desired, state0, n_steps,
-  torque_scale=...)` returns what `neuroevo.rollout.tracking_error` returns for the policy
+  torque_scale=...)` returns what `neuroevo.rollouts.eager.tracking_error` returns for the policy
   e -> network(genomes, e) * torque_scale: the integral of the arm fitness, eq. (20).
 
 `network` is a `BatchedMLP` and `genomes` its (P, n_weights) population.
@@ -95,13 +95,13 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from neuroevo.rollout import tracking_error
+from neuroevo.rollouts.eager import tracking_error
 
 COMPILE_ENV = "NEUROEVO_COMPILE"
 STEPS_PER_CALL = 5  # steps unrolled in one compiled call
 SHRINK = 0.5  # compact the cart-pole batch when at most this fraction of it is alive
 ALIGN = 16  # compacted and tiny batches are padded to a multiple of this many individuals
-ROLLOUTS = ("eager", "fused")  # the tasks' `rollout` setting: neuroevo.rollout, or this engine
+ROLLOUTS = ("eager", "fused")  # the tasks' `rollout` setting: neuroevo.rollouts.eager, or this engine
 
 Components = tuple[Tensor, ...]
 
@@ -468,7 +468,7 @@ def _run_compiled(key, run, stats):
         stats.compiled = True
         return run()
     except Exception as error:  # noqa: BLE001 - a compiler failure, of whatever kind
-        warnings.warn(f"neuroevo.engine: the compiled rollout failed ({type(error).__name__}: "
+        warnings.warn(f"neuroevo.rollouts.engine: the compiled rollout failed ({type(error).__name__}: "
                       f"{error}); using the eager rollout", RuntimeWarning, stacklevel=3)
         _KERNELS[key] = None
         stats.__init__()
@@ -564,7 +564,7 @@ def balance_steps_fast(
     compile: bool | None = None, return_state: bool = False, stats: RolloutStats | None = None,
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Steps each individual of a `BatchedMLP` population survives on a cart-pole, LongTensor
-    (P,): `neuroevo.rollout.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1),
+    (P,): `neuroevo.rollouts.eager.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1),
     state0, max_steps)`, computed with the fused compiled step (see the module docstring).
 
     Args:
@@ -669,7 +669,7 @@ def tracking_error_fast(
     stats: RolloutStats | None = None,
 ) -> Tensor:
     """Integrated squared tracking error of each individual of a `BatchedMLP` population on an
-    arm, (P,): `neuroevo.rollout.tracking_error(plant, policy, q_desired, qd_desired, state0,
+    arm, (P,): `neuroevo.rollouts.eager.tracking_error(plant, policy, q_desired, qd_desired, state0,
     n_steps)` with the policy e -> network(genomes, e) * torque_scale (one torque per joint;
     squeezed to (P,) for one joint), computed with the fused compiled step. +inf for an
     individual whose trajectory goes non-finite.

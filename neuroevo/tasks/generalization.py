@@ -15,7 +15,7 @@ import itertools
 
 import torch
 
-from neuroevo import engine
+from neuroevo.rollouts import engine
 
 GRID_FRACTIONS = (0.05, 0.25, 0.5, 0.75, 0.95)
 HALF_RANGES = (2.16, 1.35, 0.06283152, 0.15009752)  # x m, x_dot m/s, theta1 rad, theta1_dot rad/s
@@ -37,7 +37,7 @@ def generalization_states(n_state=6, dtype=torch.float64):
 def generalization_score(task, genome):
     """How many of the 625 states a cart-pole task's controller (one genome, as the task's
     population rows) balances ``GRID_STEPS`` steps from, under the task's plant and network:
-    the 625 rollouts as one batch of the fused engine (`neuroevo.engine`; eager where
+    the 625 rollouts as one batch of the fused engine (`neuroevo.rollouts.engine`; eager where
     compiling is off), since a good controller's 625,000 steps take tens of seconds eagerly."""
     states = generalization_states(task.plant.n_state, dtype=task.torch_dtype)
     weights = task.full_weights(genome.unsqueeze(0)).expand(len(states), -1)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from neuroevo.genomes import check_bounds
-from neuroevo.operators import mutate, mutation_mask, reproduce
+from neuroevo.optim.operators import mutate, mutation_mask, reproduce
 
 
 @dataclass(frozen=True)

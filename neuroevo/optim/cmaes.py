@@ -1,5 +1,5 @@
 """CMA-ES as a reference optimizer: a thin wrapper over the ``cma`` package (pycma, N. Hansen),
-behind the same ask/evaluate/tell loop as the other optimizers (`neuroevo.random_search`).
+behind the same ask/evaluate/tell loop as the other optimizers (`neuroevo.optim.random_search`).
 
 Install it with the ``bench`` extra (``pip install -e '.[bench]'``; the ``test`` extra has it
 too). Nothing of the algorithm is reimplemented here: ``cma.CMAEvolutionStrategy`` asks for
@@ -12,8 +12,8 @@ import warnings
 import numpy as np
 import torch
 
-from neuroevo.genetic import check_range
-from neuroevo.random_search import SamplingOptimizer, checked_range
+from neuroevo.optim.base import check_range
+from neuroevo.optim.random_search import SamplingOptimizer, checked_range
 
 try:  # the optional ``bench`` extra
     import cma

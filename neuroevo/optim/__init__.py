@@ -1,0 +1,16 @@
+"""Population optimizers shaped like ``torch.optim``: one algorithm a file on one base class
+(`neuroevo.optim.base.PopulationOptimizer`), the update equations as plain functions beside them.
+
+``OPTIMIZERS`` maps a recipe's ``optimizer.name`` to its class.
+"""
+from neuroevo.optim.asaga import ASAGAOptimizer
+from neuroevo.optim.backprop import BackpropOptimizer
+from neuroevo.optim.base import GenerationStats, GeneticOptimizer
+from neuroevo.optim.cmaes import CMAESOptimizer
+from neuroevo.optim.mga import MGAOptimizer
+from neuroevo.optim.random_search import RandomSearchOptimizer
+from neuroevo.optim.sga import SGAOptimizer
+
+OPTIMIZERS = {"sga": SGAOptimizer, "mga": MGAOptimizer, "asaga": ASAGAOptimizer,
+              "backprop": BackpropOptimizer, "random_search": RandomSearchOptimizer,
+              "cmaes": CMAESOptimizer}
