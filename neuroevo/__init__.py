@@ -8,12 +8,12 @@ from neuroevo.controllers import BatchedMLP, bipolar_sigmoid
 from neuroevo.genomes import BinaryEncoding, BinaryField, binary_population, real_population
 from neuroevo.modules import load_individual, module_population, population_forward
 from neuroevo.optim import (OPTIMIZERS, ASAGAOptimizer, BackpropOptimizer, CMAESOptimizer,
-                            GenerationStats, GeneticOptimizer, MGAOptimizer, RandomSearchOptimizer,
-                            SGAOptimizer)
+                            GenerationStats, GeneticOptimizer, MGAOptimizer, PopulationOptimizer,
+                            RandomSearchOptimizer, SGAOptimizer)
 
 __all__ = [
     "ASAGAOptimizer", "BackpropOptimizer", "BatchedMLP", "BinaryEncoding", "BinaryField",
     "CMAESOptimizer", "GenerationStats", "GeneticOptimizer", "MGAOptimizer", "OPTIMIZERS",
-    "RandomSearchOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
+    "PopulationOptimizer", "RandomSearchOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
     "load_individual", "module_population", "population_forward", "real_population",
 ]

@@ -4,6 +4,7 @@ A population is a tensor whose leading dimension is the population size P: float
 real genomes (the paper's neural-network weights, section 3), ``torch.bool`` tensors are binary
 genomes (the paper's 37-bit strings of section 4.1).
 """
+import math
 from dataclasses import dataclass
 
 import torch
@@ -21,15 +22,17 @@ def binary_population(size, n_bits, *, generator=None, device=None):
     return torch.rand(size, n_bits, generator=generator, device=device) < 0.5
 
 
-def check_bounds(bounds):
-    """Return ``(lo, hi)`` as floats, or raise ``ValueError`` unless ``lo < hi`` are finite."""
+def check_bounds(bounds, name="bounds"):
+    """``(lo, hi)`` as a tuple of floats, or ``ValueError`` naming ``name``: two finite numbers
+    (not booleans) with lo < hi."""
     try:
-        lo, hi = (float(b) for b in bounds)
+        lo, hi = bounds
     except (TypeError, ValueError):
-        raise ValueError(f"bounds must be a pair (lo, hi) of numbers, got {bounds!r}") from None
-    if not (torch.isfinite(torch.tensor([lo, hi])).all() and lo < hi):
-        raise ValueError(f"bounds must be finite with lo < hi, got {bounds!r}")
-    return lo, hi
+        lo = hi = None
+    numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (lo, hi))
+    if not (numbers and math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"{name} must be a pair (lo, hi) of finite numbers with lo < hi, got {bounds!r}")
+    return float(lo), float(hi)
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ def load_recipe_text(text):
     (('name = "mga"', 'name = "mgaa"'), "optimizer.name must be one of"),
     (('name = "cart_pole"', 'name = "cartpole"'), "task.name must be one of"),
     (("bounds = [-10.0, 10.0]", "bounds = [-10.0, 10.0]\npm0 = 1.5"), r"\[optimizer\]: pm0 must be in"),
-    (("bounds = [-10.0, 10.0]", "bounds = [10.0, -10.0]"), r"\[optimizer\]: bounds must be finite with lo < hi"),
+    (("bounds = [-10.0, 10.0]", "bounds = [10.0, -10.0]"), r"\[optimizer\]: bounds must be a pair \(lo, hi\) of finite numbers with lo < hi"),
     (("max_steps = 50", "poles = 3"), r"\[task\]: poles must be 1 or 2"),
     (("bounds = [-10.0, 10.0]", ""), "real genomes need population.init_range or optimizer.bounds"),
     (("[task]", "[task]\nname2 = 1"), "unknown key task.name2"),

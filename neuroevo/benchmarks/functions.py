@@ -43,7 +43,7 @@ PROBLEMS = {
     "sphere": (shifted_sphere, False, 10, dict(pc=0.8, mutation_scale=0.5, bounds=REAL_BOUNDS)),
     "rastrigin": (shifted_rastrigin, False, 10, dict(pc=0.8, mutation_scale=0.5, bounds=REAL_BOUNDS)),
 }
-MGA_SETTINGS = dict(pm0=0.5, pm_low=0.02, k=2.5, k1=0.9, n_reset=5)
+MGA_SETTINGS = dict(pm0=0.5, pm_low=0.02, k=2.5, k1=0.9, n_reset=5, mutation="string")  # pm per string
 
 
 def best_fitness(algorithm, problem, seed, generations, population=50):

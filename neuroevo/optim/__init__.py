@@ -5,8 +5,9 @@
 """
 from neuroevo.optim.asaga import ASAGAOptimizer
 from neuroevo.optim.backprop import BackpropOptimizer
-from neuroevo.optim.base import GenerationStats, GeneticOptimizer
+from neuroevo.optim.base import GenerationStats, PopulationOptimizer
 from neuroevo.optim.cmaes import CMAESOptimizer
+from neuroevo.optim.genetic import GeneticOptimizer
 from neuroevo.optim.mga import MGAOptimizer
 from neuroevo.optim.random_search import RandomSearchOptimizer
 from neuroevo.optim.sga import SGAOptimizer

@@ -4,7 +4,8 @@ import math
 
 import torch
 
-from neuroevo.optim.base import GenerationStats, GeneticOptimizer, check_range
+from neuroevo.optim.base import GenerationStats, check_range
+from neuroevo.optim.genetic import GeneticOptimizer
 from neuroevo.optim.operators import mutate, mutation_mask, one_point_crossover, roulette_select
 
 
@@ -94,7 +95,8 @@ class ASAGAOptimizer(GeneticOptimizer):
         cooling: factor applied to the temperature every generation, in (0, 1].
         mutation: ``"gene"`` (default; every gene independently with the string's pm) or
             ``"string"`` (a string mutates at one uniform gene with its pm).
-        mutation_scale: half-width of the uniform real-gene mutation, > 0.
+        mutation_scale: half-width of the uniform real-gene mutation, finite > 0 (default 1.0,
+            5% of the paper's weight range [-10, 10], as the real-genome recipes use).
         bounds: ``(lo, hi)`` for real genes, or None for unbounded.
         elitism: number of fittest strings copied unchanged, in [0, P - 1]; 1 by default.
         generator: the ``torch.Generator`` all randomness comes from (on the population's
@@ -108,7 +110,7 @@ class ASAGAOptimizer(GeneticOptimizer):
     accepts_fitness_values = False  # it evaluates its offspring inside step
 
     def __init__(self, params, *, pc=1.0, pc_low=0.0, pm=0.5, pm_low=0.005, t0=1.0, cooling=0.95,
-                 mutation="gene", mutation_scale=0.1, bounds=None, elitism=1, generator=None):
+                 mutation="gene", mutation_scale=1.0, bounds=None, elitism=1, generator=None):
         defaults = dict(pc=pc, pc_low=pc_low, pm=pm, pm_low=pm_low, t0=t0, cooling=cooling,
                         mutation=mutation, mutation_scale=mutation_scale, bounds=bounds,
                         elitism=elitism)
@@ -118,6 +120,7 @@ class ASAGAOptimizer(GeneticOptimizer):
         self.pc = self.pm = self.acceptance_rate = math.nan
 
     def check_group(self, group):
+        super().check_group(group)
         check_range("pc_low", group["pc_low"], 0, group["pc"])
         check_range("pm", group["pm"], 0, 1)
         check_range("pm_low", group["pm_low"], 0, group["pm"])
@@ -129,7 +132,7 @@ class ASAGAOptimizer(GeneticOptimizer):
         self.evaluations += self.population_size
         return fitness
 
-    def _write(self, pieces, rows):
+    def _write_strings(self, pieces, rows):
         for (param, _, _), row in zip(pieces, rows):
             param.copy_(row.view_as(param))
 
@@ -174,21 +177,21 @@ class ASAGAOptimizer(GeneticOptimizer):
         pieces = self._pieces()
         current = [flat.clone() for _, flat, _ in pieces]
         saved = self.generator.get_state(), self.stagnation, self.best_string
-        best_changed = self._track_best(fitness)
+        _, best_changed = self._track_best(fitness)
         n_elite = self.param_groups[0]["elitism"]
         elite = torch.argsort(fitness, descending=True, stable=True)[:n_elite]
         children, own, pc, pm = self._offspring(fitness, current)
 
-        self._write(pieces, [torch.cat((c[elite], child)) for c, child in zip(current, children)])
+        self._write_strings(pieces, [torch.cat((c[elite], child)) for c, child in zip(current, children)])
         try:
             child_fitness = self._evaluate(closure)[len(elite):]
         except BaseException:  # leave the optimizer and the population as they were
-            self._write(pieces, current)
+            self._write_strings(pieces, current)
             rng_state, self.stagnation, self.best_string = saved
             self.generator.set_state(rng_state)
             raise
         accept = metropolis_accept(fitness[own], child_fitness, self.temperature, self.generator)
-        self._write(pieces, [torch.cat((c[elite], torch.where(accept[:, None], child, c[own])))
+        self._write_strings(pieces, [torch.cat((c[elite], torch.where(accept[:, None], child, c[own])))
                              for c, child in zip(current, children)])
 
         stats = GenerationStats(self.generation, float(fitness.max()), float(fitness.mean()), 0,

@@ -23,14 +23,13 @@ leaves the population unchanged, so a run completes and shows that BP made no pr
 An individual whose loss or gradient is not finite (a diverged rollout) gets no update that
 step; ``BackpropStats.n_dropped`` counts them.
 """
-import math
 import warnings
 from dataclasses import dataclass
 
 import torch
 
-from neuroevo.optim.base import GenerationStats, check_range
 from neuroevo.genomes import check_bounds
+from neuroevo.optim.base import GenerationStats, PopulationOptimizer, check_positive, check_range
 
 LOSSES = {
     "reciprocal": lambda fitness: 1 / fitness,  # the arm: eq. (20)'s error integral itself
@@ -54,28 +53,12 @@ class BackpropStats(GenerationStats):
 
 def _check_betas(betas):
     try:
-        b1, b2 = (float(b) for b in betas)
+        b1, b2 = betas
     except (TypeError, ValueError):
         raise ValueError(f"betas must be a pair of numbers in [0, 1), got {betas!r}") from None
     check_range("betas[0]", b1, 0, 1, hi_open=True)
     check_range("betas[1]", b2, 0, 1, hi_open=True)
-    return b1, b2
-
-
-def check_hyperparameters(group):
-    """Raise ``ValueError`` naming the first bad hyperparameter of a param group."""
-    check_range("lr", group["lr"], 0, math.inf, lo_open=True, hi_open=True)
-    group["betas"] = _check_betas(group["betas"])
-    check_range("eps", group["eps"], 0, math.inf, lo_open=True, hi_open=True)
-    if group["loss"] not in LOSSES:
-        raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {group['loss']!r}")
-    if group["max_grad_norm"] is not None:
-        check_range("max_grad_norm", group["max_grad_norm"], 0, math.inf, lo_open=True, hi_open=True)
-    if group["missing_gradient"] not in MISSING_GRADIENT:
-        raise ValueError(f"missing_gradient must be one of {MISSING_GRADIENT}, "
-                         f"got {group['missing_gradient']!r}")
-    if group["bounds"] is not None:
-        group["bounds"] = check_bounds(group["bounds"])
+    return float(b1), float(b2)
 
 
 def individual_gradients(grads, population_size, max_grad_norm=None):
@@ -97,7 +80,7 @@ def individual_gradients(grads, population_size, max_grad_norm=None):
     return norms, dropped
 
 
-class BackpropOptimizer(torch.optim.Adam):
+class BackpropOptimizer(PopulationOptimizer):
     """Gradient descent (Adam) on a differentiable fitness, shaped like the genetic optimizers.
 
     Each ``step(closure)``: makes the population tensors require grad, calls ``closure()`` for
@@ -107,7 +90,10 @@ class BackpropOptimizer(torch.optim.Adam):
     one Adam step in place and clamps to ``bounds``. The returned stats, like the genetic
     optimizers', describe the population that was evaluated, and ``best_string`` is its
     fittest individual (before the update). The method is deterministic: ``generator`` is
-    accepted for the run loop's sake and not used.
+    accepted for the run loop's sake and not used. Adam itself is torch's
+    (``torch.optim.Adam`` over the same tensors): its moments and step counts are this
+    optimizer's algorithm state, and it takes ``lr``, ``betas`` and ``eps`` from
+    ``param_groups`` at every step (so a learning-rate scheduler on this optimizer works).
 
     Args:
         params: a population tensor ``(P, ...)`` or an iterable of them sharing P (floating).
@@ -124,58 +110,51 @@ class BackpropOptimizer(torch.optim.Adam):
         generator: unused (the method draws no random numbers).
     """
 
+    nonnegative_fitness = False  # the loss takes any finite fitness (the arm's is > 0 anyway)
     accepts_fitness_values = False  # the gradient flows through its closure
 
     def __init__(self, params, *, lr=0.01, betas=(0.9, 0.999), eps=1e-8, loss="reciprocal",
                  max_grad_norm=None, bounds=None, missing_gradient="raise", generator=None):
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None, got {generator!r}")
-        extra = dict(loss=loss, max_grad_norm=max_grad_norm, bounds=bounds,
-                     missing_gradient=missing_gradient)
-        check_hyperparameters(dict(lr=lr, betas=betas, eps=eps, **extra))
-        if isinstance(params, torch.Tensor):
-            params = [params]
-        super().__init__(params, lr=lr, betas=tuple(betas), eps=eps)
-        self.defaults.update(extra)
-        self.generation = 0
-        self.best_string = None
-        self.population_size = None
-        for group in self.param_groups:
-            for key, value in extra.items():
-                group.setdefault(key, value)
-            check_hyperparameters(group)
-            self._check_params(group)
+        defaults = dict(lr=lr, betas=betas, eps=eps, loss=loss, max_grad_norm=max_grad_norm,
+                        bounds=bounds, missing_gradient=missing_gradient)
+        super().__init__(params, defaults, generator)
+        self.adam = torch.optim.Adam([{"params": g["params"], **self._adam_settings(g)}
+                                      for g in self.param_groups])
 
-    def _check_params(self, group):
-        for p in group["params"]:
-            if p.ndim == 0 or not p.is_floating_point():
-                raise ValueError(f"population tensors must be floating with a leading population "
-                                 f"dimension, got {p.dtype} of shape {tuple(p.shape)}")
-            self.population_size = self.population_size or p.shape[0]
-            if p.shape[0] != self.population_size:
-                raise ValueError(f"all population tensors must share the leading dimension P = "
-                                 f"{self.population_size}, got a tensor of shape {tuple(p.shape)}")
-            if group["bounds"] is not None:
-                lo, hi = group["bounds"]
-                if bool(((p < lo) | (p > hi)).any()):
-                    raise ValueError(f"the initial population lies outside bounds {(lo, hi)}")
+    @staticmethod
+    def _adam_settings(group):
+        return {"lr": group["lr"], "betas": group["betas"], "eps": group["eps"]}
 
-    def _params(self):
-        return [p for group in self.param_groups for p in group["params"]]
+    def check_group(self, group):
+        check_positive("lr", group["lr"])
+        group["betas"] = _check_betas(group["betas"])
+        check_positive("eps", group["eps"])
+        if group["loss"] not in LOSSES:
+            raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {group['loss']!r}")
+        if group["max_grad_norm"] is not None:
+            check_positive("max_grad_norm", group["max_grad_norm"])
+        if group["missing_gradient"] not in MISSING_GRADIENT:
+            raise ValueError(f"missing_gradient must be one of {MISSING_GRADIENT}, "
+                             f"got {group['missing_gradient']!r}")
+        if group["bounds"] is not None:
+            group["bounds"] = check_bounds(group["bounds"])
+            lo, hi = group["bounds"]
+            if any(bool(((p < lo) | (p > hi)).any()) for p in group["params"]):
+                raise ValueError(f"the population lies outside bounds {(lo, hi)}")
 
     def loss_gradients(self, closure):
-        """The detached fitness from ``closure()`` (called with autograd on) and the gradient
-        of the summed loss with respect to each population tensor, as the next ``step`` uses
-        them before its per-individual clean-up; None for the gradients when the fitness has
-        none and ``missing_gradient="skip"`` (``NoGradientError`` with ``"raise"``)."""
-        params = self._params()
+        """The checked, detached fitness from ``closure()`` (called with autograd on) and the
+        gradient of the summed loss with respect to each population tensor, as the next
+        ``step`` uses them before its per-individual clean-up; None for the gradients when the
+        fitness has none and ``missing_gradient="skip"`` (``NoGradientError`` with ``"raise"``)."""
+        params = self.tensors()
         was = [p.requires_grad for p in params]
         with torch.enable_grad():
             for p in params:
                 p.requires_grad_(True)
             try:
                 fitness = closure()
-                self._check_fitness(fitness)
+                values = self._fitness(fitness)
                 grads = None
                 if fitness.requires_grad:
                     per_individual = LOSSES[self.param_groups[0]["loss"]](fitness.to(torch.float64))
@@ -189,19 +168,8 @@ class BackpropOptimizer(torch.optim.Adam):
                     p.requires_grad_(flag)
         if grads is None:
             self._no_gradient()
-            return fitness.detach(), None
-        return fitness.detach(), [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
-
-    def _check_fitness(self, fitness):
-        if not isinstance(fitness, torch.Tensor):
-            raise TypeError(f"the closure must return a fitness tensor, got {type(fitness).__name__}")
-        if fitness.shape != (self.population_size,):
-            raise ValueError(f"fitness must have shape ({self.population_size},), one value per "
-                             f"individual, got {tuple(fitness.shape)}")
-        if not fitness.is_floating_point():
-            raise TypeError(f"fitness must be floating point to carry a gradient, got {fitness.dtype}")
-        if bool(torch.isnan(fitness).any()):
-            raise ValueError("fitness has NaN values")
+            return values, None
+        return values, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
 
     def _no_gradient(self):
         message = ("the fitness has no gradient with respect to the population: the rollout ran "
@@ -217,46 +185,31 @@ class BackpropOptimizer(torch.optim.Adam):
             raise TypeError("BackpropOptimizer.step needs a closure that recomputes the fitness "
                             f"(a tensor of values has no gradient), got {type(closure).__name__}")
         fitness, grads = self.loss_gradients(closure)
-        params = self._params()
-        best_index = int(torch.argmax(fitness))
-        best = [p[best_index].detach().clone() for p in params]
-        best_changed = self.best_string is None or not all(map(torch.equal, best, self.best_string))
-        self.best_string = best
+        best_index, best_changed = self._track_best(fitness)
         grad_norm, n_dropped = 0.0, 0
         if grads is not None:
             norms, dropped = individual_gradients(grads, self.population_size,
                                                   self.param_groups[0]["max_grad_norm"])
             n_dropped = int(dropped.sum())
             grad_norm = float(norms[~dropped].mean()) if n_dropped < self.population_size else 0.0
-            for p, g in zip(params, grads):
+            for p, g in zip(self.tensors(), grads):
                 p.grad = g.to(p.dtype)
-            super().step()
+            for group, adam_group in zip(self.param_groups, self.adam.param_groups):
+                adam_group.update(self._adam_settings(group))
+            self.adam.step()
             with torch.no_grad():
                 for group in self.param_groups:
                     for p in group["params"]:
                         p.grad = None
                         if group["bounds"] is not None:
                             p.clamp_(*group["bounds"])
-        fitness = fitness.to(torch.float64)
         stats = BackpropStats(self.generation, float(fitness.max()), float(fitness.mean()), 0, 0.0,
                               best_changed, best_index, grad_norm, n_dropped)
         self.generation += 1
         return stats
 
-    def state_dict(self):
-        """Adam's state (moments and step counts) and hyperparameters, the step counter and
-        the last fittest string. Like ``torch.optim``, the population itself is not included.
-        Loads with ``torch.load(..., weights_only=True)``."""
-        state = super().state_dict()
-        state["backprop"] = {"generation": self.generation, "best_string": self.best_string}
-        return state
+    def _algorithm_state(self):
+        return {"adam": self.adam.state_dict()}
 
-    def load_state_dict(self, state_dict):
-        for saved in state_dict["param_groups"]:
-            check_hyperparameters(dict(saved))
-        super().load_state_dict({k: v for k, v in state_dict.items() if k != "backprop"})
-        extra = state_dict["backprop"]
-        self.generation = int(extra["generation"])
-        best = extra["best_string"]
-        device = self._params()[0].device
-        self.best_string = None if best is None else [b.to(device) for b in best]
+    def _load_algorithm_state(self, state):
+        self.adam.load_state_dict(state["adam"])

@@ -1,19 +1,22 @@
-"""What the genetic optimizers share: a ``torch.optim``-shaped population optimizer.
+"""What every population optimizer shares: one ``torch.optim``-shaped base class.
 
 The tensors given to an optimizer all have the population size P as their leading dimension;
 row ``i`` of every tensor, flattened and laid end to end, is the string of individual ``i``.
-``step(fitness)`` takes the fitness of the current population (to maximize) and overwrites the
-tensors in place with the next generation. Hyperparameters live in ``param_groups``: those
-that act on single genes (``mutation_scale``, ``bounds``) may differ between groups, those
-that act on whole strings (``population_keys``) must agree.
+``step(fitness)`` takes the fitness of the current population (to MAXIMIZE: a ``(P,)`` tensor,
+or a closure returning one) and overwrites the tensors in place with the next population.
+Hyperparameters live in ``param_groups``, checked when a group is added and again when a state
+is loaded. ``state_dict()`` holds only tensors and plain values (it loads with
+``torch.load(..., weights_only=True)``), the generator's state included, so a loaded optimizer
+continues exactly as the saved one would have; ``load_state_dict`` refuses, with one
+``ValueError`` naming the reason, a state of another class, another population layout or with
+hyperparameters out of range, and leaves the optimizer as it was.
 """
 import math
 from dataclasses import dataclass
 
 import torch
 
-from neuroevo.genomes import check_bounds
-from neuroevo.optim.operators import mutate, mutation_mask, reproduce
+STATE_KEYS = ("optimizer", "layout", "state", "param_groups", "generator")
 
 
 @dataclass(frozen=True)
@@ -23,7 +26,7 @@ class GenerationStats:
     generation: int  # index of the generation whose fitness was given, from 0
     best: float  # largest raw fitness
     mean: float  # mean raw fitness
-    n_capped: int  # individuals whose fitness eq. (1) lowered (always 0 for the simple GA)
+    n_capped: int  # individuals whose fitness eq. (1) lowered (0 but for MGA)
     pm: float  # mutation probability used to breed the next generation
     best_changed: bool  # whether the fittest string differs from the previous generation's
     best_index: int  # row of the fittest string in the evaluated population
@@ -40,20 +43,29 @@ def check_range(name, value, lo=-math.inf, hi=math.inf, *, lo_open=False, hi_ope
         raise ValueError(f"{name} must be in {interval}, got {value!r}")
 
 
+def check_positive(name, value):
+    """Raise ``ValueError`` naming ``name`` unless ``value`` is a finite number > 0."""
+    check_range(name, value, 0, math.inf, lo_open=True, hi_open=True)
+
+
 def check_count(name, value, lo, hi):
     """Raise ``ValueError`` naming ``name`` unless ``value`` is an integer in ``[lo, hi]``."""
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
         raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
 
 
-class GeneticOptimizer(torch.optim.Optimizer):
-    """Base class: parameter and fitness checks, the next-generation step, state round trip.
+class PopulationOptimizer(torch.optim.Optimizer):
+    """The base of every optimizer in `neuroevo.optim`: the population and fitness checks, the
+    fittest-string tracking, the generator, and the generic state round trip.
 
-    Subclasses extend ``population_keys``, check their own hyperparameters in ``check_group``
-    and implement ``step`` from the plain functions of their own module.
+    A subclass sets the class attributes below, implements ``check_group(group)`` (raising
+    ``ValueError`` naming a bad hyperparameter; it may normalize values in place) and ``step``,
+    and adds its own counters through ``_algorithm_state`` / ``_load_algorithm_state``.
     """
 
-    population_keys = ("pc", "elitism", "mutation")
+    binary_genomes = False  # whether bool/uint8 strings are allowed besides floating ones
+    population_keys = ()  # hyperparameters acting on whole strings: the same in every group
+    nonnegative_fitness = True  # roulette selection needs fitness >= 0
     # step(fitness) takes the current population's values, however computed (in a batch of
     # several runs, on other processes); False where step must evaluate through a closure.
     accepts_fitness_values = True
@@ -61,43 +73,36 @@ class GeneticOptimizer(torch.optim.Optimizer):
     def __init__(self, params, defaults, generator=None):
         if isinstance(params, torch.Tensor):
             params = [params]
-        self.population_size = None
+        self.population_size = self.device = None
         super().__init__(params, defaults)
-        device = self.param_groups[0]["params"][0].device
         if generator is None:
             # Drawn from the global generator, so torch.manual_seed makes a run repeatable.
-            generator = torch.Generator(device).manual_seed(int(torch.randint(2**62, (1,))))
-        if not isinstance(generator, torch.Generator) or generator.device.type != device.type:
-            raise TypeError(f"generator must be a torch.Generator on {device}, got {generator!r}")
+            generator = torch.Generator(self.device).manual_seed(int(torch.randint(2**62, (1,))))
+        if not isinstance(generator, torch.Generator) or generator.device.type != self.device.type:
+            raise TypeError(f"generator must be a torch.Generator on {self.device}, got {generator!r}")
         self.generator = generator
         self.generation = 0
-        self.stagnation = 0  # consecutive generations the fittest string has stayed the same
         self.best_string = None  # the fittest string of the last generation, one tensor a piece
+
+    def check_group(self, group):
+        """Check a param group's hyperparameters; raise ``ValueError`` naming a bad one."""
+        raise NotImplementedError
 
     def add_param_group(self, param_group):
         super().add_param_group(param_group)
+        group = self.param_groups[-1]
         try:
-            self._check_params(self.param_groups[-1]["params"])
-            self._check_gene_settings(self.param_groups[-1])
-            self._check_string_settings(self.param_groups[-1])
-            self.check_group(self.param_groups[-1])
+            self._check_params(group["params"])
+            self.check_group(group)
+            self._check_population_keys(self.param_groups)
         except (ValueError, TypeError):
             self.param_groups.pop()
             raise
+
+    def _check_population_keys(self, groups):
         for key in self.population_keys:
-            if self.param_groups[-1][key] != self.param_groups[0][key]:
-                self.param_groups.pop()
+            if any(group[key] != groups[0][key] for group in groups):
                 raise ValueError(f"{key} acts on whole strings and must be the same in every param group")
-
-    def _check_string_settings(self, group):
-        check_range("pc", group["pc"], 0, 1)
-        check_count("elitism", group["elitism"], 0, self.population_size - 1)
-        if group["mutation"] not in ("gene", "string"):
-            raise ValueError(f"mutation must be 'gene' or 'string', got {group['mutation']!r}")
-
-    def check_group(self, group):
-        """Check the algorithm's own hyperparameters; raise ``ValueError`` naming a bad one."""
-        raise NotImplementedError
 
     def _check_params(self, params):
         for p in params:
@@ -110,24 +115,27 @@ class GeneticOptimizer(torch.optim.Optimizer):
                                  f"{self.population_size}, got a tensor of shape {tuple(p.shape)}")
             if p.device != self.device:
                 raise ValueError(f"all population tensors must be on {self.device}, got {p.device}")
-            if not (p.is_floating_point() or p.dtype in (torch.bool, torch.uint8)):
-                raise TypeError(f"genomes must be floating (real) or bool/uint8 (binary), got {p.dtype}")
+            if p.is_meta:
+                raise ValueError("population tensors on the meta device hold no genes")
+            binary = self.binary_genomes and p.dtype in (torch.bool, torch.uint8)
+            if not (p.is_floating_point() or binary):
+                kinds = "floating (real) or bool/uint8 (binary)" if self.binary_genomes else "floating"
+                raise TypeError(f"genomes must be {kinds}, got {p.dtype}")
+            if p.is_floating_point() and not bool(torch.isfinite(p).all()):
+                raise ValueError(f"genes must be finite: a population tensor holds "
+                                 f"{int((~torch.isfinite(p)).sum())} NaN or infinite values")
         if self.population_size < 2:
             raise ValueError(f"the population needs at least 2 individuals, got {self.population_size}")
 
-    def _check_gene_settings(self, group):
-        check_range("mutation_scale", group["mutation_scale"], 0, lo_open=True)
-        if group["bounds"] is None:
-            return
-        lo, hi = group["bounds"] = check_bounds(group["bounds"])
-        for p in group["params"]:
-            if not p.is_floating_point():
-                raise ValueError("bounds apply to real genomes only; this group holds binary ones")
-            if bool(((p < lo) | (p > hi)).any()):
-                raise ValueError(f"the initial population lies outside bounds {(lo, hi)}")
+    def tensors(self):
+        """The population tensors, in param-group order."""
+        return [p for group in self.param_groups for p in group["params"]]
+
+    def _layout(self):
+        return [(tuple(p.shape), str(p.dtype)) for p in self.tensors()]
 
     def _fitness(self, fitness):
-        """The checked ``(P,)`` float64 fitness from a tensor or a closure returning one."""
+        """The checked ``(P,)`` float64 fitness, detached, from a tensor or a closure returning one."""
         if callable(fitness):
             fitness = fitness()
         if not isinstance(fitness, torch.Tensor):
@@ -137,87 +145,134 @@ class GeneticOptimizer(torch.optim.Optimizer):
                              f"individual, got {tuple(fitness.shape)}")
         if fitness.dtype == torch.bool or fitness.is_complex():
             raise TypeError(f"fitness must be real numbers, got {fitness.dtype}")
-        fitness = fitness.detach().to(self.device, torch.float64)
-        for bad, what in ((~torch.isfinite(fitness), "non-finite (NaN or inf)"), (fitness < 0, "negative")):
+        values = fitness.detach().to(self.device, torch.float64)
+        checks = [(~torch.isfinite(values), "non-finite (NaN or inf)")]
+        if self.nonnegative_fitness:
+            checks.append((values < 0, "negative"))
+        for bad, what in checks:
             if bool(bad.any()):
                 where = bad.nonzero().flatten()[:5].tolist()
+                need = "finite fitness >= 0 (roulette selection)" if self.nonnegative_fitness else "finite fitness"
                 raise ValueError(f"fitness has {int(bad.sum())} {what} values (individuals {where}...); "
-                                 "roulette selection needs finite fitness >= 0")
-        return fitness
-
-    def _pieces(self):
-        return [(p, p.reshape(self.population_size, -1), group)
-                for group in self.param_groups for p in group["params"]]
+                                 f"{type(self).__name__} needs {need}")
+        return values
 
     def _track_best(self, fitness):
-        """Update ``stagnation`` with this generation's fittest string; True if it changed."""
-        best_index = int(torch.argmax(fitness))
-        best = [flat[best_index] for _, flat, _ in self._pieces()]
-        same = self.best_string is not None and all(map(torch.equal, best, self.best_string))
-        self.stagnation = self.stagnation + 1 if same else 0
-        self.best_string = [b.clone() for b in best]
-        return not same
+        """Remember this generation's fittest string; return its row and whether it changed."""
+        index = int(torch.argmax(fitness))
+        best = [p.detach()[index].clone() for p in self.tensors()]
+        changed = self.best_string is None or not all(map(torch.equal, best, self.best_string))
+        self.best_string = best
+        return index, changed
 
-    def _next_generation(self, fitness, selection_fitness, pm, n_capped, best_changed):
-        """Breed and write the next generation; return this generation's statistics.
+    def _flat(self):
+        """The population as ``(P, n_genes)`` float64 rows."""
+        return torch.cat([p.detach().reshape(self.population_size, -1).double() for p in self.tensors()], 1)
 
-        The ``elitism`` fittest strings by raw ``fitness`` are copied unchanged to the first
-        rows (ties keep the lower row, so a surviving elite stays the fittest on a tie); the
-        other rows are children of ``reproduce`` on ``selection_fitness``, then ``mutate``.
-        """
-        pieces = self._pieces()
-        group0 = self.param_groups[0]
-        n_elite = group0["elitism"]
-        elite = torch.argsort(fitness, descending=True, stable=True)[:n_elite]
-        children = reproduce([flat for _, flat, _ in pieces], selection_fitness,
-                             self.population_size - n_elite, group0["pc"], self.generator)
-        widths = [flat.shape[1] for _, flat, _ in pieces]
-        hits = mutation_mask(len(children[0]), sum(widths), pm, group0["mutation"] == "string",
-                             self.generator, self.device).split(widths, dim=1)
-        for (param, flat, group), child, hit in zip(pieces, children, hits):
-            child = mutate(child, hit, self.generator, scale=group["mutation_scale"], bounds=group["bounds"])
-            param.copy_(torch.cat((flat[elite], child)).view_as(param))
-        stats = GenerationStats(self.generation, float(fitness.max()), float(fitness.mean()),
-                                int(n_capped), float(pm), best_changed,
-                                int(torch.argmax(fitness)))
-        self.generation += 1
-        return stats
+    @torch.no_grad()
+    def _write(self, rows):
+        """Overwrite the population in place with ``(P, n_genes)`` rows."""
+        start = 0
+        for p in self.tensors():
+            width = p[0].numel()
+            p.copy_(rows[:, start:start + width].reshape(p.shape))
+            start += width
 
     def state_dict(self):
-        """Hyperparameters, generation counters, the last fittest string and the generator state.
-
-        Like ``torch.optim``, the population itself is not included: save its tensors too.
-        Loads with ``torch.load(..., weights_only=True)``.
-        """
+        """Class, population layout, hyperparameters, counters, the last fittest string, the
+        algorithm's own state and the generator state. Like ``torch.optim``, the population
+        itself is not included: save its tensors too."""
         groups, start = [], 0
         for group in self.param_groups:
             saved = {k: v for k, v in group.items() if k != "params"}
             saved["params"] = list(range(start, start + len(group["params"])))
             start += len(group["params"])
             groups.append(saved)
-        return {"state": self._algorithm_state(), "param_groups": groups,
-                "generator": self.generator.get_state()}
-
-    def _algorithm_state(self):
-        return {"generation": self.generation, "stagnation": self.stagnation,
-                "best_string": self.best_string}
+        state = {"generation": self.generation, "best_string": self.best_string, **self._algorithm_state()}
+        return {"optimizer": type(self).__name__, "layout": self._layout(), "state": state,
+                "param_groups": groups, "generator": self.generator.get_state()}
 
     def load_state_dict(self, state_dict):
+        """Continue from a ``state_dict()`` of this class on a population of the same layout;
+        its hyperparameters replace this optimizer's. A state that does not fit raises one
+        ``ValueError`` saying why, and nothing is changed."""
+        backup = self.state_dict()
+        try:
+            self._load(state_dict)
+        except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as error:
+            self._load(backup)
+            reason = error if isinstance(error, ValueError) else f"its contents are malformed ({error!r})"
+            raise ValueError(f"cannot load this state into {type(self).__name__}: {reason}") from None
+
+    def _load(self, state_dict):
+        if not isinstance(state_dict, dict) or not set(STATE_KEYS) <= state_dict.keys():
+            keys = sorted(state_dict) if isinstance(state_dict, dict) else type(state_dict).__name__
+            raise ValueError(f"a state dict has the keys {list(STATE_KEYS)}, got {keys}")
+        if state_dict["optimizer"] != type(self).__name__:
+            raise ValueError(f"it is the state of {state_dict['optimizer']}")
+        layout = [(tuple(shape), dtype) for shape, dtype in state_dict["layout"]]
+        if layout != self._layout():
+            raise ValueError(f"it holds population tensors {layout}, this optimizer's are {self._layout()}")
         saved_groups = state_dict["param_groups"]
         if [len(g["params"]) for g in saved_groups] != [len(g["params"]) for g in self.param_groups]:
-            raise ValueError("the state dict's param groups do not match this optimizer's")
+            raise ValueError("its param groups do not match this optimizer's")
+        candidates = []
         for group, saved in zip(self.param_groups, saved_groups):
+            unknown = sorted(saved.keys() - group.keys())
+            if unknown:
+                raise ValueError(f"it has hyperparameters {unknown} that {type(self).__name__} does not take")
             candidate = dict(group, **{k: v for k, v in saved.items() if k != "params"})
-            self._check_gene_settings(candidate)
-            self._check_string_settings(candidate)
             self.check_group(candidate)
-            group.update(candidate)
+            candidates.append(candidate)
+        self._check_population_keys(candidates)
+        self._check_params(self.tensors())  # the population it continues from: finite genes
         state = state_dict["state"]
-        self.generation, self.stagnation = int(state["generation"]), int(state["stagnation"])
         best = state["best_string"]
-        self.best_string = None if best is None else [b.to(self.device) for b in best]
+        if best is not None and [tuple(b.shape) for b in best] != [shape[1:] for shape, _ in layout]:
+            raise ValueError("its fittest string does not fit the population's layout")
         self.generator.set_state(state_dict["generator"])
+        for group, candidate in zip(self.param_groups, candidates):
+            group.update(candidate)
+        self.generation = int(state["generation"])
+        self.best_string = None if best is None else [b.to(self.device) for b in best]
         self._load_algorithm_state(state)
 
+    def _algorithm_state(self):
+        """What a subclass adds to the state: plain values and tensors."""
+        return {}
+
     def _load_algorithm_state(self, state):
-        """Restore what a subclass adds to ``_algorithm_state``."""
+        """Restore what ``_algorithm_state`` saved."""
+
+
+class SamplingOptimizer(PopulationOptimizer):
+    """An optimizer that draws every population anew: ``step`` tells the algorithm the
+    population's fitness (``_tell``) and writes its next draw (``_ask``, ``(P, n_genes)``
+    float64 rows) in place. Every hyperparameter acts on whole strings. ``pm`` in the
+    statistics is 1.0: every gene of every string is drawn anew."""
+
+    nonnegative_fitness = False  # it ranks or ignores fitness: any finite value will do
+    pm = 1.0
+
+    def __init__(self, params, defaults, generator=None):
+        self.population_keys = tuple(defaults)
+        super().__init__(params, defaults, generator)
+        self.n_genes = sum(p[0].numel() for p in self.tensors())
+
+    @torch.no_grad()
+    def step(self, fitness):
+        """Tell the algorithm the population's fitness and write the next population in place."""
+        fitness = self._fitness(fitness)
+        index, changed = self._track_best(fitness)
+        self._tell(fitness)
+        self._write(self._ask())
+        stats = GenerationStats(self.generation, float(fitness.max()), float(fitness.mean()), 0,
+                                self.pm, changed, index)
+        self.generation += 1
+        return stats
+
+    def _ask(self):
+        raise NotImplementedError
+
+    def _tell(self, fitness):
+        raise NotImplementedError

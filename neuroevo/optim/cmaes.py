@@ -1,5 +1,5 @@
 """CMA-ES as a reference optimizer: a thin wrapper over the ``cma`` package (pycma, N. Hansen),
-behind the same ask/evaluate/tell loop as the other optimizers (`neuroevo.optim.random_search`).
+behind the ask/evaluate/tell step of `neuroevo.optim.base.SamplingOptimizer`.
 
 Install it with the ``bench`` extra (``pip install -e '.[bench]'``; the ``test`` extra has it
 too). Nothing of the algorithm is reimplemented here: ``cma.CMAEvolutionStrategy`` asks for
@@ -12,8 +12,8 @@ import warnings
 import numpy as np
 import torch
 
-from neuroevo.optim.base import check_range
-from neuroevo.optim.random_search import SamplingOptimizer, checked_range
+from neuroevo.genomes import check_bounds
+from neuroevo.optim.base import SamplingOptimizer, check_positive
 
 try:  # the optional ``bench`` extra
     import cma
@@ -46,7 +46,7 @@ class CMAESOptimizer(SamplingOptimizer):
 
     Args:
         params: a population tensor ``(P, ...)`` or an iterable of them (P >= 2).
-        sigma0: the initial step size, > 0.
+        sigma0: the initial step size, finite > 0.
         init_range: ``(lo, hi)`` of the initial weights: the initial mean ``x0`` is its centre
             in every gene (the run layer passes the recipe's ``population.init_range``);
             None takes the mean of the given population's rows.
@@ -57,11 +57,10 @@ class CMAESOptimizer(SamplingOptimizer):
         if cma is None:
             raise ValueError("CMAESOptimizer needs the cma and threadpoolctl packages: "
                              "pip install 'neuroevo[bench]'")
-        check_range("sigma0", sigma0, 0, lo_open=True)
-        init_range = None if init_range is None else checked_range("init_range", init_range)
-        super().__init__(params, dict(sigma0=float(sigma0), init_range=init_range), generator)
+        super().__init__(params, dict(sigma0=sigma0, init_range=init_range), generator)
+        init_range = self.param_groups[0]["init_range"]
         if init_range is None:
-            self.x0 = self._flat().mean(0)
+            self.x0 = self._flat().mean(0).cpu()
         else:
             self.x0 = torch.full((self.n_genes,), (init_range[0] + init_range[1]) / 2, dtype=torch.float64)
         self.seed = int(torch.randint(2**31 - 1, (1,), generator=self.generator,
@@ -69,12 +68,18 @@ class CMAESOptimizer(SamplingOptimizer):
         self._start()
         self._write(self._ask())
 
+    def check_group(self, group):
+        check_positive("sigma0", group["sigma0"])
+        group["sigma0"] = float(group["sigma0"])
+        if group["init_range"] is not None:
+            group["init_range"] = check_bounds(group["init_range"], "init_range")
+
     def _start(self):
         """A fresh strategy from x0, sigma0 and the seed; nothing told yet."""
         rng = np.random.default_rng(self.seed)
         options = {"popsize": self.population_size, "randn": lambda n, dim: rng.standard_normal((n, dim)),
                    "verbose": -9, "verb_disp": 0, "verb_log": 0, "verb_filenameprefix": ""}
-        self.es = cma.CMAEvolutionStrategy(self.x0.numpy(), self.defaults["sigma0"], options)
+        self.es = cma.CMAEvolutionStrategy(self.x0.numpy(), self.param_groups[0]["sigma0"], options)
         self.told = torch.empty(0, self.population_size, dtype=torch.float64)
 
     @property
@@ -85,14 +90,14 @@ class CMAESOptimizer(SamplingOptimizer):
     def _ask(self):
         with threadpool_limits(1):
             self.asked = self.es.ask()
-        return np.asarray(self.asked)
+        return torch.as_tensor(np.asarray(self.asked), dtype=torch.float64, device=self.device)
 
     def _tell(self, fitness):
         # flat fitness (a whole population failing at once) is expected early on: no warning
         with warnings.catch_warnings(), threadpool_limits(1):
             warnings.simplefilter("ignore")
             self.es.tell(self.asked, (-fitness).tolist())
-        self.told = torch.cat((self.told, fitness.unsqueeze(0)))
+        self.told = torch.cat((self.told, fitness.cpu().unsqueeze(0)))
 
     def _algorithm_state(self):
         return {"x0": self.x0.clone(), "seed": self.seed, "told": self.told.clone(),

@@ -1,7 +1,8 @@
 """The paper's modified genetic algorithm (MGA), section 3: eqs. (1) and (2) with elitism."""
 import torch
 
-from neuroevo.optim.base import GeneticOptimizer, check_count, check_range
+from neuroevo.optim.base import check_count, check_range
+from neuroevo.optim.genetic import GeneticOptimizer
 
 
 def cap_fitness(fitness, k):
@@ -49,11 +50,12 @@ class MGAOptimizer(GeneticOptimizer):
         k1: the decay factor of eq. (2), in (0, 1] (recommended [0.8, 1]).
         n_reset: generations of an unchanged fittest string before pm resets, >= 1
             (recommended [1, 100]).
-        mutation: ``"string"`` (default) or ``"gene"``: what pm is the probability of. Per string
-            (a string mutates at one uniform gene with probability pm) is the reading under
-            which the paper's pm0 = 1.0 for 37-bit strings makes sense; per gene, every gene
-            independently.
-        mutation_scale: half-width of the uniform real-gene mutation, > 0 (the paper leaves it open).
+        mutation: ``"gene"`` (default: every gene independently with probability pm, as the
+            network recipes use) or ``"string"`` (a string mutates at one uniform gene with
+            probability pm: the reading under which the paper's pm0 = 1.0 for 37-bit strings
+            makes sense, as the identification recipe uses).
+        mutation_scale: half-width of the uniform real-gene mutation, finite > 0 (the paper
+            leaves it open; default 1.0, 5% of its weight range [-10, 10], as the recipes use).
         bounds: ``(lo, hi)`` for real genes (the paper: (-10, 10)), or None for unbounded.
         elitism: number of fittest strings copied unchanged, in [0, P - 1]; 1 by default.
         generator: the ``torch.Generator`` all randomness comes from (on the population's
@@ -63,7 +65,7 @@ class MGAOptimizer(GeneticOptimizer):
     population_keys = GeneticOptimizer.population_keys + ("pm0", "pm_low", "k", "k1", "n_reset")
 
     def __init__(self, params, *, pc=0.8, pm0=0.5, pm_low=0.03, k=2.5, k1=0.9, n_reset=5,
-                 mutation="string", mutation_scale=0.1, bounds=None, elitism=1, generator=None):
+                 mutation="gene", mutation_scale=1.0, bounds=None, elitism=1, generator=None):
         defaults = dict(pc=pc, pm0=pm0, pm_low=pm_low, k=k, k1=k1, n_reset=n_reset,
                         mutation=mutation, mutation_scale=mutation_scale, bounds=bounds,
                         elitism=elitism)
@@ -71,6 +73,7 @@ class MGAOptimizer(GeneticOptimizer):
         self.pm = float(pm0)
 
     def check_group(self, group):
+        super().check_group(group)
         check_range("pm0", group["pm0"], 0, 1, lo_open=True)
         check_range("pm_low", group["pm_low"], 0, group["pm0"])
         check_range("k", group["k"], 1)
@@ -83,7 +86,7 @@ class MGAOptimizer(GeneticOptimizer):
         fitness = self._fitness(fitness)
         group = self.param_groups[0]
         capped, n_capped = cap_fitness(fitness, group["k"])
-        best_changed = self._track_best(fitness)
+        _, best_changed = self._track_best(fitness)
         if self.generation > 0:
             self.pm, self.stagnation = next_mutation_probability(
                 self.pm, self.stagnation, pm0=group["pm0"], pm_low=group["pm_low"], k1=group["k1"],

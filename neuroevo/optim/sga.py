@@ -1,7 +1,8 @@
 """The simple genetic algorithm of the paper's section 2."""
 import torch
 
-from neuroevo.optim.base import GeneticOptimizer, check_range
+from neuroevo.optim.base import check_range
+from neuroevo.optim.genetic import GeneticOptimizer
 
 
 class SGAOptimizer(GeneticOptimizer):
@@ -19,7 +20,8 @@ class SGAOptimizer(GeneticOptimizer):
         pm: mutation probability in [0, 1], per gene or per string (see ``mutation``).
         mutation: ``"gene"`` (default, the textbook simple GA: every gene independently) or
             ``"string"`` (a string mutates at one uniform gene with probability ``pm``).
-        mutation_scale: half-width of the uniform real-gene mutation, > 0.
+        mutation_scale: half-width of the uniform real-gene mutation, finite > 0 (default 1.0,
+            5% of the paper's weight range [-10, 10], as the real-genome recipes use).
         bounds: ``(lo, hi)`` for real genes, or None for unbounded.
         elitism: number of fittest strings copied unchanged, in [0, P - 1].
         generator: the ``torch.Generator`` all randomness comes from (on the population's
@@ -28,18 +30,19 @@ class SGAOptimizer(GeneticOptimizer):
 
     population_keys = GeneticOptimizer.population_keys + ("pm",)
 
-    def __init__(self, params, *, pc=0.8, pm=0.01, mutation="gene", mutation_scale=0.1,
+    def __init__(self, params, *, pc=0.8, pm=0.01, mutation="gene", mutation_scale=1.0,
                  bounds=None, elitism=0, generator=None):
         defaults = dict(pc=pc, pm=pm, mutation=mutation, mutation_scale=mutation_scale,
                         bounds=bounds, elitism=elitism)
         super().__init__(params, defaults, generator)
 
     def check_group(self, group):
+        super().check_group(group)
         check_range("pm", group["pm"], 0, 1)
 
     @torch.no_grad()
     def step(self, fitness):
         """Replace the population by the next generation; ``fitness`` is ``(P,)`` or a closure."""
         fitness = self._fitness(fitness)
-        best_changed = self._track_best(fitness)
+        _, best_changed = self._track_best(fitness)
         return self._next_generation(fitness, fitness, self.param_groups[0]["pm"], 0, best_changed)
