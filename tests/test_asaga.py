@@ -1,5 +1,6 @@
 """ASAGA (the reconstructed baseline): its adaptive rates, Metropolis acceptance, cooling, the
-two-evaluation closure interface, its cost count and the optimizer contract."""
+two-evaluation closure interface and its cost count (the contract every optimizer keeps is
+checked in tests/test_optimizer_contract.py)."""
 import math
 
 import pytest
@@ -215,55 +216,6 @@ def test_a_failed_offspring_evaluation_leaves_everything_as_it_was():
     assert torch.equal(pop, start) and opt.generation == 0
     assert opt.step(lambda: sphere(pop)) == reference.step(lambda: sphere(clean))
     assert torch.equal(pop, clean)
-
-
-def test_bad_fitness_from_the_closure_is_refused():
-    pop = torch.rand(10, 3)
-    opt = make(pop)
-    with pytest.raises(ValueError, match="negative"):
-        opt.step(lambda: -torch.ones(10))
-    with pytest.raises(ValueError, match=r"shape \(10,\)"):
-        opt.step(lambda: torch.ones(9))
-
-
-BAD_HYPERPARAMETERS = [
-    ("pc", 1.5, {}), ("pc", -0.1, {}), ("pc_low", -0.1, {}), ("pc_low", 0.6, {"pc": 0.5}),
-    ("pm", 1.2, {}), ("pm", float("nan"), {}), ("pm_low", -0.01, {}), ("pm_low", 0.2, {"pm": 0.1}),
-    ("t0", 0.0, {}), ("t0", -1.0, {}), ("t0", "hot", {}),
-    ("cooling", 0.0, {}), ("cooling", 1.01, {}),
-    ("elitism", 10, {}), ("elitism", -1, {}), ("mutation", "bit", {}), ("mutation_scale", 0.0, {}),
-    ("bounds", (1.0, -1.0), {}),
-]
-
-
-@pytest.mark.parametrize("key,value,other", BAD_HYPERPARAMETERS)
-def test_out_of_range_hyperparameters_name_the_argument(key, value, other):
-    with pytest.raises(ValueError, match=key):
-        ASAGAOptimizer(torch.rand(10, 3) * 0.5, **{key: value}, **other)
-
-
-def test_state_dict_round_trip_resumes_exactly(tmp_path):
-    def run(pop, opt, n):
-        return [opt.step(lambda: sphere(pop)) for _ in range(n)]
-
-    start = real_population(24, 7, (-2, 2), generator=torch.Generator().manual_seed(4))
-    kw = dict(bounds=(-2, 2), mutation_scale=0.3, t0=0.05, cooling=0.9)
-    straight = start.clone()
-    straight_opt = make(straight, seed=9, **kw)
-    straight_stats = run(straight, straight_opt, 20)
-
-    first = start.clone()
-    opt = make(first, seed=9, **kw)
-    resumed_stats = run(first, opt, 10)
-    torch.save({"population": first, "optimizer": opt.state_dict()}, tmp_path / "ck.pt")
-    saved = torch.load(tmp_path / "ck.pt", weights_only=True)
-    pop = saved["population"]
-    fresh = make(pop, seed=12345, **kw)  # another seed: the saved state must win
-    fresh.load_state_dict(saved["optimizer"])
-    resumed_stats += run(pop, fresh, 10)
-    assert torch.equal(pop, straight) and resumed_stats == straight_stats
-    for name in ("temperature", "evaluations", "pc", "pm", "acceptance_rate", "generation"):
-        assert getattr(fresh, name) == getattr(straight_opt, name), name
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -1,6 +1,5 @@
 """The backpropagation baseline (issue 5): its gradient through the arm's rollout, its
 training, its resume, and the constrained arms where that gradient is gone or wrong."""
-import io
 import json
 from pathlib import Path
 
@@ -178,33 +177,6 @@ def test_model_mismatch_takes_the_value_from_the_true_plant_and_the_gradient_fro
     assert relative(mismatched, gradient(true, population)) > 0.1
 
 
-def steps(optimizer, task, population, n):
-    return [optimizer.step(lambda: task.fitness(population)) for _ in range(n)]
-
-
-def test_the_state_dict_round_trip_resumes_exactly():
-    task = arm(2, dtype="float32")
-    straight_population = weights(task, size=3).float()
-    resumed_population = straight_population.clone()
-    straight = BackpropOptimizer(straight_population, lr=0.2, bounds=(-10, 10))
-    expected = steps(straight, task, straight_population, 4)
-
-    first = BackpropOptimizer(resumed_population, lr=0.2, bounds=(-10, 10))
-    got = steps(first, task, resumed_population, 2)
-    buffer = io.BytesIO()
-    torch.save({"population": resumed_population, "optimizer": first.state_dict()}, buffer)
-    buffer.seek(0)
-    saved = torch.load(buffer, weights_only=True)
-    population = saved["population"].clone()
-    second = BackpropOptimizer(population, lr=1.0)  # the saved hyperparameters win
-    second.load_state_dict(saved["optimizer"])
-    assert second.param_groups[0]["lr"] == 0.2 and second.generation == 2
-    got += steps(second, task, population, 2)
-    assert got == expected
-    assert torch.equal(population, straight_population)
-    assert all(map(torch.equal, second.best_string, straight.best_string))
-
-
 def test_a_backprop_run_resumes_exactly_like_an_uninterrupted_one(tmp_path):
     small = ["task.dt=0.01", "population.size=4", "run.checkpoint_every=2"]
     straight = Run.start(RECIPES / "arm2_bp.toml", tmp_path / "straight", seed=3,
@@ -219,18 +191,6 @@ def test_a_backprop_run_resumes_exactly_like_an_uninterrupted_one(tmp_path):
     assert torch.equal(a["population"], b["population"]) and a["history"] == b["history"]
     assert a["history"][0]["grad_norm"] > 0  # logged to TensorBoard with the other stats
     assert json.loads((tmp_path / "parts" / "summary.json").read_text())["optimizer"] == "backprop"
-
-
-@pytest.mark.parametrize("settings,name", [
-    ({"lr": 0}, "lr"), ({"lr": -1.0}, "lr"), ({"lr": float("inf")}, "lr"),
-    ({"betas": (1.0, 0.999)}, r"betas\[0\]"), ({"betas": (0.9, -0.1)}, r"betas\[1\]"),
-    ({"betas": (0.9,)}, "betas"), ({"eps": 0.0}, "eps"), ({"loss": "mse"}, "loss"),
-    ({"max_grad_norm": 0.0}, "max_grad_norm"), ({"missing_gradient": "ignore"}, "missing_gradient"),
-    ({"bounds": (1.0, -1.0)}, "bounds"), ({"bounds": (-0.5, 0.5)}, "bounds"),
-])
-def test_bad_hyperparameters_raise_a_value_error_naming_them(settings, name):
-    with pytest.raises(ValueError, match=name):
-        BackpropOptimizer(torch.ones(3, 2), **settings)
 
 
 def test_bad_settings_fail_before_any_work(tmp_path):

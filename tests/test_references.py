@@ -1,13 +1,12 @@
-"""The reference optimizers (random search, CMA-ES through pycma), their state round trip and
-exact resume, the references table's command on a tiny budget, and the tuned recipe's seeds."""
-import io
+"""The reference optimizers (random search, CMA-ES through pycma; their state round trip is in
+tests/test_optimizer_contract.py), a CMA-ES run's exact resume, the references table's command
+on a tiny budget, and the tuned recipe's seeds."""
 import json
 import tomllib
 from pathlib import Path
 
 import cma
 import numpy as np
-import pytest
 import torch
 
 from neuroevo import cli
@@ -70,54 +69,6 @@ def test_cmaes_maximizes():
     for _ in range(59):
         last = optimizer.step(sphere_fitness(population, target))
     assert first.best < 0.2 and last.best > 0.9 and optimizer.sigma < 0.5
-
-
-@pytest.mark.parametrize("make", [
-    lambda p, g: RandomSearchOptimizer(p, init_range=(-1.0, 1.0), generator=g),
-    lambda p, g: CMAESOptimizer(p, sigma0=0.4, init_range=(-1.0, 1.0), generator=g),
-], ids=["random_search", "cmaes"])
-def test_state_dict_loads_weights_only_and_continues_exactly(make):
-    target = torch.linspace(-1, 1, 7, dtype=torch.float64)
-    pieces = [torch.zeros(10, 3, dtype=torch.float64), torch.zeros(10, 2, 2, dtype=torch.float64)]
-
-    def fitness(pieces):
-        flat = torch.cat([p.reshape(10, -1) for p in pieces], 1)
-        return sphere_fitness(flat, target)
-
-    optimizer = make(pieces, torch.Generator().manual_seed(3))
-    for _ in range(4):
-        optimizer.step(fitness(pieces))
-    buffer = io.BytesIO()
-    torch.save({"optimizer": optimizer.state_dict(), "population": [p.clone() for p in pieces]}, buffer)
-    buffer.seek(0)
-    saved = torch.load(buffer, weights_only=True)
-    for _ in range(5):
-        expected = optimizer.step(fitness(pieces))
-    copy = [torch.full_like(p, 7.0) for p in pieces]
-    resumed = make(copy, torch.Generator().manual_seed(99))
-    for p, q in zip(copy, saved["population"]):
-        p.copy_(q)
-    resumed.load_state_dict(saved["optimizer"])
-    for _ in range(5):
-        got = resumed.step(fitness(copy))
-    assert got == expected and all(map(torch.equal, copy, pieces))
-
-
-def test_bad_hyperparameters_and_fitness_raise_naming_them():
-    population = torch.zeros(8, 3)
-    with pytest.raises(ValueError, match="sigma0"):
-        CMAESOptimizer(population, sigma0=0.0)
-    with pytest.raises(ValueError, match="init_range"):
-        RandomSearchOptimizer(population, init_range=(1.0, -1.0))
-    with pytest.raises(ValueError, match="init_range"):
-        RandomSearchOptimizer(population)
-    with pytest.raises(ValueError, match="leading dimension"):
-        RandomSearchOptimizer([population, torch.zeros(7, 3)], init_range=(0, 1))
-    optimizer = RandomSearchOptimizer(population, init_range=(0, 1))
-    with pytest.raises(ValueError, match="non-finite"):
-        optimizer.step(torch.tensor([float("nan")] + [0.0] * 7))
-    with pytest.raises(ValueError, match="shape"):
-        optimizer.step(torch.zeros(3))
 
 
 def test_a_cmaes_run_resumed_after_its_checkpoint_ends_as_an_uninterrupted_one(tmp_path):

@@ -15,3 +15,6 @@ from neuroevo.optim.sga import SGAOptimizer
 OPTIMIZERS = {"sga": SGAOptimizer, "mga": MGAOptimizer, "asaga": ASAGAOptimizer,
               "backprop": BackpropOptimizer, "random_search": RandomSearchOptimizer,
               "cmaes": CMAESOptimizer}
+
+__all__ = ["OPTIMIZERS", "ASAGAOptimizer", "BackpropOptimizer", "CMAESOptimizer", "GenerationStats",
+           "GeneticOptimizer", "MGAOptimizer", "PopulationOptimizer", "RandomSearchOptimizer", "SGAOptimizer"]
