@@ -214,7 +214,7 @@ class Run:
         if self.best is None or stats.best > self.best["fitness"]:
             self.best = {"genome": genome, "fitness": stats.best, "generation": generation}
         solved = getattr(self.setup.task, "solved", None)
-        if self.success_generation is None and solved is not None and solved(stats.best):
+        if self.success_generation is None and solved is not None and solved(genome, stats.best):
             self.success_generation = generation
         if writer is None:
             return

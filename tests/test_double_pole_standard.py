@@ -283,21 +283,19 @@ def test_damping_fitness_is_gruaus_over_the_last_hundred_balanced_states():
 
 
 def test_the_damping_task_is_solved_only_by_a_champion_passing_the_long_test(monkeypatch):
-    """metrics(champion) runs the literature's test and solved() reports it; here on the single
-    pole with 300 steps: the stabilizer passes, a random network does not; with a threshold,
-    the generalization score (stubbed: its own tests are in tests/test_generalization.py)
-    decides."""
+    """solved(champion, fitness) runs the literature's test, whatever the fitness, and metrics
+    reports the same test; here on the single pole with 300 steps: the stabilizer passes, a
+    random network does not; with a threshold, the generalization score (stubbed: its own
+    tests are in tests/test_generalization.py) decides."""
     task = CartPoleTask(poles=1, fitness_kind="damping", eval_steps=100, max_steps=300,
                         generalization_threshold=0, dtype="float64")
     good = stabilizer()
     bad = torch.rand(task.n_genes, generator=torch.Generator().manual_seed(2), dtype=torch.float64) * 6 - 3
-    with pytest.raises(RuntimeError, match="metrics"):
-        task.solved(1.0)
-    assert task.metrics(good) == {"champion_steps": 300} and task.solved(1.0)
-    assert task.metrics(bad)["champion_steps"] < 300 and not task.solved(1.0)
+    assert task.solved(good, 0.0) and not task.solved(bad, 1.0)
+    assert task.metrics(good) == {"champion_steps": 300} and task.metrics(bad)["champion_steps"] < 300
     monkeypatch.setattr(cart_pole, "generalization_score", lambda task, genome: 150)
     for threshold, passes in ((200, False), (150, True)):
         strict = CartPoleTask(poles=1, fitness_kind="damping", eval_steps=100, max_steps=300,
                               generalization_threshold=threshold, dtype="float64")
+        assert strict.solved(good, 0.0) == passes
         assert strict.metrics(good) == {"champion_steps": 300, "champion_generalization": 150}
-        assert strict.solved(1.0) == passes

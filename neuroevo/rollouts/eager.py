@@ -16,36 +16,52 @@ from torch import Tensor
 Policy = Callable[[Tensor], Tensor]
 
 
+def advance(plant, policy: Policy, state: Tensor, alive: Tensor, count: Tensor, n_steps: int,
+            record: Callable[[Tensor], None] | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """`n_steps` steps of the cart-pole closed loop, the one loop every balancing fitness runs:
+    u = policy(state), next = plant.step(state, u); an individual still `alive` after the step
+    adds one to its `count`; a failed one (`plant.failed`, which counts a NaN or infinite state
+    as failed) is frozen: its count stops and its state is held at its last pre-failure value.
+    `record(state)`, when given, sees the state after every step. Returns (state, alive, count).
+    """
+    for _ in range(n_steps):
+        next_state = plant.step(state, policy(state))
+        alive = alive & ~plant.failed(next_state)
+        count = count + alive
+        state = torch.where(alive.unsqueeze(-1), next_state, state)
+        if record is not None:
+            record(state)
+    return state, alive, count
+
+
 def balance_steps(
-    plant, policy: Policy, state0: Tensor, max_steps: int, *, check_every: int = 50
+    plant, policy: Policy, state0: Tensor, max_steps: int, *, check_every: int = 50,
+    record: Callable[[Tensor], None] | None = None,
 ) -> Tensor:
     """Steps each individual survives on a cart-pole, LongTensor (P,): the paper's
     cart-pole fitness, "the simulated time until failure occurs" (section 4.2), in steps.
 
-    From `state0` (P, n) the loop applies u = policy(state) and state = plant.step(state, u).
-    The count of an individual is the number of steps after which `plant.failed` is still
-    false: 0 when the first step already fails it (or `state0` has failed), `max_steps`
-    when it never fails. A NaN or infinite state counts as failed. A failed individual is
-    frozen: its count stops and its state is held at its last pre-failure value.
+    From `state0` (P, n) the loop of `advance` runs until `max_steps` or until every
+    individual has failed. The count of an individual is the number of steps after which
+    `plant.failed` is still false: 0 when the first step already fails it (or `state0` has
+    failed), `max_steps` when it never fails. `record(state)`, when given, sees the (frozen)
+    states after every step run.
 
     The all-failed test needs a device-to-host sync, so it runs only every `check_every`
     steps; the loop therefore makes at most `check_every - 1` idle steps after the last
-    failure.
+    failure (their frozen states are recorded too).
     """
     if max_steps < 0 or check_every < 1:
         raise ValueError(
             f"need max_steps >= 0 and check_every >= 1, got {max_steps}, {check_every}"
         )
-    state = state0
-    alive = ~plant.failed(state)
+    state, alive = state0, ~plant.failed(state0)
     steps = torch.zeros(state.shape[:-1], dtype=torch.long, device=state.device)
-    for step in range(1, max_steps + 1):
-        next_state = plant.step(state, policy(state))
-        alive = alive & ~plant.failed(next_state)
-        steps += alive
-        state = torch.where(alive.unsqueeze(-1), next_state, state)
-        if step % check_every == 0 and not bool(alive.any()):
-            break
+    done = 0
+    while done < max_steps and bool(alive.any()):
+        n = min(check_every, max_steps - done)
+        state, alive, steps = advance(plant, policy, state, alive, steps, n, record)
+        done += n
     return steps
 
 

@@ -95,7 +95,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from neuroevo.rollouts.eager import tracking_error
+from neuroevo.rollouts.eager import advance, tracking_error
 
 COMPILE_ENV = "NEUROEVO_COMPILE"
 STEPS_PER_CALL = 5  # steps unrolled in one compiled call
@@ -535,8 +535,8 @@ class _FusedBatch:
 
 
 class _EagerBatch:
-    """The current cart-pole batch as (P, n) states and (P, n_weights) genomes, advanced a
-    step at a time by the network's `baddbmm` and the plant's `step`: `balance_steps`'s loop."""
+    """The current cart-pole batch as (P, n) states and (P, n_weights) genomes, advanced by
+    `neuroevo.rollouts.eager.advance`, the loop of `balance_steps`, with the network's `baddbmm`."""
 
     def __init__(self, plant, network, genomes, state0):
         self.plant, self.network, self.genomes, self.state = plant, network, genomes, state0
@@ -544,11 +544,8 @@ class _EagerBatch:
 
     def advance(self, alive, count, n_steps):
         self.calls += n_steps
-        for _ in range(n_steps):
-            nxt = self.plant.step(self.state, self.network(self.genomes, self.state).squeeze(-1))
-            alive = alive & ~self.plant.failed(nxt)
-            count = count + alive
-            self.state = torch.where(alive.unsqueeze(-1), nxt, self.state)
+        policy = lambda state: self.network(self.genomes, state).squeeze(-1)  # noqa: E731
+        self.state, alive, count = advance(self.plant, policy, self.state, alive, count, n_steps)
         return alive, count
 
     def keep(self, index):

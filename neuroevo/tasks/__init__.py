@@ -4,7 +4,8 @@ A task is a dataclass whose fields are the recipe's ``[task]`` settings. It has 
 ("real" or "binary") and ``n_genes``, and:
 
 - ``fitness(population) -> (P,)`` float64 fitness to maximize, for the whole population;
-- ``solved(best_fitness) -> bool``, the experiment's success test, where it has one (the
+- ``solved(genome, best_fitness) -> bool``, the experiment's success test of the generation's
+  fittest string and its fitness, where it has one (the
   cart-poles; tracking and identification have none and spend their whole budget);
 - ``metrics(genome) -> dict`` of scalars logged each generation for the best string;
 - ``figures(genome, history) -> {name: Figure}``, the paper's figures for the best string;

@@ -36,8 +36,7 @@ class CartPoleTask:
     task is solved, as in the literature, when a generation's champion (its fittest, the
     first of equals) also balances ``max_steps`` steps from the start state and then 1,000
     steps from at least ``generalization_threshold`` of the 625 states of
-    `neuroevo.tasks.generalization` (tested in `metrics`, which the run calls with the champion
-    just before `solved`).
+    `neuroevo.tasks.generalization` (`champion_test`).
     """
 
     poles: int = 1
@@ -88,8 +87,7 @@ class CartPoleTask:
             (0,) + self.plant.angle_indices
         self.n_genes = BatchedMLP(len(self.inputs), self.hidden, 1).n_weights
         self.torch_dtype = getattr(torch, self.dtype)
-        self._champion_results = {}  # genome bytes -> the damping task's champion test (metrics)
-        self._champion_passed = None  # this generation's champion test, for solved()
+        self._champion_results = {}  # genome bytes -> champion_test's result
 
     def full_weights(self, genomes):
         """(P, n_genes) genomes as weights of ``self.network``, which sees the whole state: the
@@ -124,24 +122,20 @@ class CartPoleTask:
             return damping_fitness(self.plant, self.policy(population), state0, self.eval_steps)
         return self.balance(population, state0, self.max_steps).to(torch.float64)
 
-    def solved(self, best_fitness):
+    def solved(self, genome, best_fitness):
         """The paper's test: the best balances ``max_steps``. With the damping fitness, the
-        literature's: the champion that `metrics` tested this generation passed."""
+        literature's: the generation's champion ``genome`` passes `champion_test`."""
         if self.fitness_kind == "steps":
             return best_fitness >= self.max_steps
-        if self._champion_passed is None:
-            raise RuntimeError("with the damping fitness, solved() needs metrics(champion) first")
-        passed, self._champion_passed = self._champion_passed, None
-        return passed
+        result = self.champion_test(genome)
+        return result["champion_steps"] >= self.max_steps and \
+            result.get("champion_generalization", 0) >= self.generalization_threshold
 
-    def metrics(self, genome):
-        """With the damping fitness, the literature's test of the generation's champion (the
-        run passes the fittest string here, then asks `solved`): the steps it balances from the
+    def champion_test(self, genome):
+        """The literature's test of a damping-fitness champion: the steps it balances from the
         start state, at most ``max_steps``, and if it balances them all (and the threshold is
-        not 0), its generalization score; it passes with at least ``generalization_threshold``.
-        Results are remembered by genome, so a surviving elite is not tested again."""
-        if self.fitness_kind == "steps":
-            return {}
+        not 0), its generalization score. Remembered by genome, so a surviving elite is not
+        tested again."""
         key = genome.detach().cpu().numpy().tobytes()
         if key not in self._champion_results:
             steps = int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])
@@ -149,10 +143,11 @@ class CartPoleTask:
             if steps >= self.max_steps and self.generalization_threshold > 0:
                 result["champion_generalization"] = generalization_score(self, genome)
             self._champion_results[key] = result
-        result = self._champion_results[key]
-        self._champion_passed = result["champion_steps"] >= self.max_steps and \
-            result.get("champion_generalization", 0) >= self.generalization_threshold
-        return result
+        return dict(self._champion_results[key])
+
+    def metrics(self, genome):
+        """With the damping fitness, the generation's champion's `champion_test`."""
+        return {} if self.fitness_kind == "steps" else self.champion_test(genome)
 
     def figures(self, genome, history):
         with torch.no_grad():
@@ -176,17 +171,12 @@ def damping_fitness(plant, policy, state0, n_steps):
     f = 0.1 t / n_steps + 0.9 f2, t the steps balanced (at most n_steps), f2 = 0.75 / the sum of
     |x| + |x_d| + |th1| + |th1_d| over the last 100 states before failure (the states after
     actions t - 99 .. t; NEAT's `CartPole::evalNet` sums the same 100), and f2 = 0 for t < 100."""
-    state, alive = state0, ~plant.failed(state0)
-    steps = torch.zeros(len(state0), dtype=torch.long, device=state0.device)
+    rows = []  # after each action: |x| + |x_d| + |th1| + |th1_d|, (P,)
+    steps = balance_steps(plant, policy, state0, n_steps,
+                          record=lambda state: rows.append(state[:, :4].abs().sum(-1)))
     jiggle = torch.zeros(n_steps, len(state0), dtype=torch.float64, device=state0.device)
-    for k in range(n_steps):
-        nxt = plant.step(state, policy(state))
-        alive = alive & ~plant.failed(nxt)
-        steps += alive
-        state = torch.where(alive.unsqueeze(-1), nxt, state)
-        jiggle[k] = state[:, :4].abs().sum(-1)
-        if not bool(alive.any()):
-            break
+    if rows:  # the loop stops early once every individual has failed
+        jiggle[:len(rows)] = torch.stack(rows)
     last = torch.arange(100, device=state0.device).unsqueeze(1) + (steps - 100).clamp(min=0)  # (100, P) step indices
     total = jiggle.gather(0, last).sum(0)
     f2 = torch.where(steps >= 100, 0.75 / total.clamp(min=1e-300), 0.0)
