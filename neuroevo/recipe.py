@@ -5,7 +5,7 @@ A recipe has four tables::
     [task]        name = "cart_pole" | "arm" | "system_identification", then the task's settings
     [population]  size, and init_range for real genomes
     [optimizer]   name = "sga" | "mga" | "asaga", then that optimizer's keyword arguments
-    [run]         generations, checkpoint_every, stop_on_success
+    [run]         generations, checkpoint_every, stop_on_success, figures
 
 Unknown keys, wrong types and out-of-range values raise ``RecipeError`` naming the key. A
 task's settings are the fields of its dataclass (``neuroevo.tasks``); an optimizer's are the
@@ -44,6 +44,7 @@ class RunSettings:
     generations: int = 100
     checkpoint_every: int = 10  # generations between checkpoints (one is always written at the end)
     stop_on_success: bool = True  # stop at the first generation whose best meets the task's success test
+    figures: bool = True  # draw figures/*.png at the end (tests turn it off: drawing is slow)
 
     def __post_init__(self):
         for name in ("generations", "checkpoint_every"):

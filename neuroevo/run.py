@@ -233,14 +233,19 @@ class Run:
             "wall_time": self.wall_time,
         }, self.folder / "checkpoint.pt")
 
-    def finish(self, writer):
-        task, genome = self.setup.task, self.best["genome"]
-        _save_atomically({**self.best, "recipe": self.setup.recipe}, self.folder / "best.pt")
-        figures = {"fitness": fitness_curve(self.history), **task.figures(genome, self.history)}
+    def draw_figures(self, writer):
+        genome = self.best["genome"]
+        figures = {"fitness": fitness_curve(self.history), **self.setup.task.figures(genome, self.history)}
         (self.folder / "figures").mkdir(exist_ok=True)
         for name, figure in figures.items():
             figure.savefig(self.folder / "figures" / f"{name}.png", dpi=100)
             writer.add_figure(f"figures/{name}", figure, len(self.history))
+
+    def finish(self, writer):
+        task, genome = self.setup.task, self.best["genome"]
+        _save_atomically({**self.best, "recipe": self.setup.recipe}, self.folder / "best.pt")
+        if self.setup.run.figures:
+            self.draw_figures(writer)
         summary = {
             "task": self.setup.recipe["task"]["name"], "optimizer": self.setup.recipe["optimizer"]["name"],
             "seed": self.seed, "generations": len(self.history), "evaluations": self.evaluations,

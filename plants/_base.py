@@ -78,11 +78,6 @@ class ODEPlant:
         for name, value in values.items():
             setattr(self, name, check_parameter(name, value))
 
-    @property
-    def state_size(self) -> int:
-        """Alias of `n_state`, the width of the last state dimension."""
-        return self.n_state
-
     def step(self, state: Tensor, u: Tensor) -> Tensor:
         """Advance `state` by `dt` under the input `u` (held constant over the step).
 

@@ -178,7 +178,7 @@ def test_model_mismatch_takes_the_value_from_the_true_plant_and_the_gradient_fro
 
 
 def test_a_backprop_run_resumes_exactly_like_an_uninterrupted_one(tmp_path):
-    small = ["task.dt=0.01", "population.size=4", "run.checkpoint_every=2"]
+    small = ["task.dt=0.01", "population.size=4", "run.checkpoint_every=2", "run.figures=false"]
     straight = Run.start(RECIPES / "arm2_bp.toml", tmp_path / "straight", seed=3,
                          overrides=small + ["run.generations=4"]).run(progress=False)
     Run.start(RECIPES / "arm2_bp.toml", tmp_path / "parts", seed=3,

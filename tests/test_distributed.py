@@ -13,7 +13,8 @@ import torch
 from neuroevo import cli, distributed
 from neuroevo.distributed import RankFailure, fingerprint, shard_bounds, sharded_fitness
 from neuroevo.recipe import RecipeError
-from test_study import _outcome
+
+pytestmark = pytest.mark.slow  # torchrun launches
 
 RECIPES = Path(__file__).parent.parent / "recipes"
 FAULT = Path(__file__).parent / "distributed_fault.py"
@@ -29,11 +30,6 @@ def torchrun(*args):
                "--rdzv-backend=c10d", "--rdzv-endpoint=localhost:0", *map(str, args)]
     return subprocess.run(command, capture_output=True, text=True, timeout=180,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
-
-
-def assert_same_end(folder, reference):
-    ours, theirs = _outcome(folder), _outcome(reference)
-    assert ours[0] == theirs[0] and torch.equal(ours[1], theirs[1]) and ours[2] == theirs[2]
 
 
 def test_shard_bounds_cover_the_population_once_in_rank_order():
@@ -80,15 +76,15 @@ def one_process_study(tmp_path_factory):
     return folder
 
 
-def test_two_processes_end_exactly_as_one(one_process_study, tmp_path):
+def test_two_processes_end_exactly_as_one(one_process_study, tmp_path, same_end):
     done = torchrun("-m", "neuroevo", "run", *SINGLE_POLE, "--out", tmp_path / "two")
     assert done.returncode == 0, done.stderr
-    assert_same_end(tmp_path / "two", one_process_study / "seed-0")
+    same_end(tmp_path / "two", one_process_study / "seed-0")
     assert json.loads(done.stdout[done.stdout.index("{"):done.stdout.index("}") + 1])["generations"] == 5
     assert done.stdout.count("run folder:") == 1  # rank 0 alone reports
 
 
-def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path):
+def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path, same_end, outcome):
     """ASAGA evaluates twice a generation (parents, then offspring), each sharded: rank 1 fails
     on its 8th evaluation, the offspring of generation 3."""
     assert cli.main(["run", *ASAGA, "--set", "run.generations=5", "--out", str(tmp_path / "one")]) == 0
@@ -98,20 +94,20 @@ def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path)
     assert ("neuroevo: error: rank 1 of 2 failed in generation 3: PlantFailure: the plant "
             "diverged") in failed.stderr
     checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)  # generations 0-2, intact
-    assert checkpoint["history"] == _outcome(tmp_path / "one")[2][:3]
+    assert checkpoint["history"] == outcome(tmp_path / "one")[2][:3]
     assert not (folder / "summary.json").exists()
 
     resumed = torchrun("-m", "neuroevo", "run", "--resume", folder, "--quiet")
     assert resumed.returncode == 0, resumed.stderr
-    assert_same_end(folder, tmp_path / "one")
+    same_end(folder, tmp_path / "one")
 
 
-def test_a_seed_study_spread_over_two_processes_ends_as_in_one(one_process_study, tmp_path):
+def test_a_seed_study_spread_over_two_processes_ends_as_in_one(one_process_study, tmp_path, same_end):
     """Rank 0 runs seeds 0 and 2 together in one batch, rank 1 seed 1."""
     done = torchrun("-m", "neuroevo", "run", *SINGLE_POLE, "--seeds", "0-2", "--out", tmp_path)
     assert done.returncode == 0, done.stderr
     for seed in range(3):
-        assert_same_end(tmp_path / f"seed-{seed}", one_process_study / f"seed-{seed}")
+        same_end(tmp_path / f"seed-{seed}", one_process_study / f"seed-{seed}")
     one, two = (json.loads((folder / "study.json").read_text())
                 for folder in (one_process_study, tmp_path))
     assert two["processes"] == 2 and one["processes"] == 1

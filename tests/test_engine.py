@@ -74,6 +74,7 @@ def tolerance(dtype):
     return dict(rtol=1e-4, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow  # compiles
 @pytest.mark.parametrize("kind, dtype, shrink", [("single", torch.float32, 0.5),
                                                  ("double", torch.float64, 0.0)])
 def test_compiled_rollout_equals_the_eager_reference(kind, dtype, shrink):
@@ -92,6 +93,7 @@ def test_compiled_rollout_equals_the_eager_reference(kind, dtype, shrink):
     torch.testing.assert_close(state, ref_state, **tolerance(dtype))
 
 
+@pytest.mark.slow  # compiles
 def test_a_row_does_not_depend_on_the_rest_of_its_batch():
     """What seed studies rely on (neuroevo.study.run_together): a population evaluated alone
     or stacked with others (a whole batch's static kernel, a compacted batch's dynamic one)
@@ -110,6 +112,7 @@ def test_a_row_does_not_depend_on_the_rest_of_its_batch():
         assert torch.equal(alone[1], together[1][rows])
 
 
+@pytest.mark.slow  # compiles
 def test_the_loop_exits_early_once_everyone_has_failed():
     """The paper's random controllers all fail within a few hundred steps: the loop stops at
     the first check after the last failure, not at max_steps."""
@@ -161,6 +164,7 @@ def arm_reference(plant, network, genomes, q_d, qd_d, state0, n_steps, scale):
     return tracking_error(plant, policy, q_d, qd_d, state0, n_steps)
 
 
+@pytest.mark.slow  # compiles
 def test_compiled_arm_tracking_error_equals_the_eager_reference():
     args = arm_population("two", torch.float32)
     stats = RolloutStats()
@@ -310,6 +314,7 @@ def test_bad_arguments_raise():
         tracking_error_fast(*args[:-1], torque_scale=[1.0, 2.0, 3.0])
 
 
+@pytest.mark.slow  # imports gymnasium and times every rollout kind
 def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(engine.COMPILE_ENV, "0")  # the benchmark's mechanics, not the compiler
     monkeypatch.setattr(rollouts, "MIN_REPS", 1)

@@ -28,6 +28,7 @@ def test_fused_formulas_equal_the_standard_plants_step_bit_for_bit_when_run_eage
     assert not torch.equal(nxt, DoublePole(integrator=integrator).step(state, u))
 
 
+@pytest.mark.slow  # compiles
 def test_compiled_rollout_equals_the_eager_one_on_moderate_weights():
     """Weights uniform in [-1, 1] (moderate gains: the closed loop does not amplify
     round-off), random start states, float64: identical failure steps, states within

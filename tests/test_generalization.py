@@ -61,6 +61,7 @@ def test_the_score_counts_the_grid_states_balanced_for_1000_steps(monkeypatch):
     assert torch.equal(seen["weights"], task.full_weights(genome.unsqueeze(0)).expand(625, -1))
 
 
+@pytest.mark.slow  # 625 rollouts of 1,000 steps, eagerly
 def test_a_stabilizer_generalizes_on_the_single_pole(monkeypatch):
     """A real eager rollout of the 625 states: a linear stabilizer of the paper's single pole
     balances most of them (measured 553) but not all."""

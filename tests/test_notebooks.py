@@ -11,6 +11,8 @@ from nbclient import NotebookClient
 
 from neuroevo.analysis.studies import BUDGET_ENV
 
+pytestmark = pytest.mark.slow  # a kernel and a small study per notebook
+
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 NAMES = ["00_quickstart", "01_system_identification", "02_cart_pole", "03_robot_arm_mga_vs_bp",
          "04_what_mga_changes"]

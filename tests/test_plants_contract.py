@@ -133,5 +133,5 @@ def test_unknown_integrator_raises(plant_class):
 @pytest.mark.parametrize("plant_class", PLANTS)
 def test_defaults_are_the_papers_step_and_integrator(plant_class):
     plant = plant_class()
-    assert (plant.dt, plant.integrator, plant.state_size) == (0.01, "euler", plant.n_state)
+    assert (plant.dt, plant.integrator) == (0.01, "euler")
     assert len(plant.state_names) == plant.n_state

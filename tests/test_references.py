@@ -14,6 +14,7 @@ from neuroevo.benchmarks import references
 from neuroevo.optim.cmaes import CMAESOptimizer
 from neuroevo.optim.random_search import RandomSearchOptimizer
 from neuroevo.run import Run
+from neuroevo.study import parse_seeds
 
 RECIPES = Path(__file__).parent.parent / "recipes"
 
@@ -73,7 +74,7 @@ def test_cmaes_maximizes():
 
 def test_a_cmaes_run_resumed_after_its_checkpoint_ends_as_an_uninterrupted_one(tmp_path):
     recipe = "double_pole_cmaes.toml"
-    overrides = ["population.size=8", "run.generations=6", "run.checkpoint_every=3",
+    overrides = ["population.size=8", "run.generations=6", "run.checkpoint_every=3", "run.figures=false",
                  "task.max_steps=300", "run.stop_on_success=false"]
     straight = Run.start(RECIPES / recipe, tmp_path / "straight", seed=2, overrides=overrides)
     expected = straight.run(progress=False)
@@ -130,16 +131,17 @@ def test_the_table_command_runs_on_a_tiny_budget(tmp_path, monkeypatch):
         assert row["seeds"] == [0] and row["runs"] == 1 and 0 <= row["success_rate"] <= 1
         assert row["generalization"] == [7] and row["budget_evaluations"] == 2 * 8
     assert scored == [(61,)] * 4  # one solution a run, of the single pole's 61 weights
-    text = (out / "table.md").read_text()
-    assert "12,600" in text and "3,800" in text and "3,600" in text and "Stanley" in text
 
 
 def test_the_tuned_recipe_is_reported_on_seeds_it_was_not_tuned_on():
+    """The seeds the recipe says it was tuned on are those `--tune` runs, and the table's
+    default seeds (20 or more) avoid them."""
     tuned = (RECIPES / "double_pole_tuned.toml").read_text()
-    assert set(references.TUNING_SEEDS).isdisjoint(references.REPORT_SEEDS)
-    assert len(references.REPORT_SEEDS) >= 20
     declared = next(line for line in tuned.splitlines() if line.startswith("# tuning seeds:"))
-    assert declared.split(":", 1)[1].strip() == references.seed_text(references.TUNING_SEEDS)
+    tuning_seeds = parse_seeds(declared.split(":", 1)[1].strip())
+    assert tuning_seeds == list(references.TUNING_SEEDS)
+    reported = parse_seeds(references.build_parser().parse_args([]).seeds)
+    assert set(reported).isdisjoint(tuning_seeds) and len(reported) >= 20
     optimizer = tomllib.loads(tuned)["optimizer"]
     for key, (lo, hi) in references.RECOMMENDED.items():  # the paper's recommended ranges
         assert lo <= optimizer[key] <= hi

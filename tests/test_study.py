@@ -3,7 +3,6 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 
 from neuroevo import cli
 from neuroevo.recipe import RecipeError
@@ -37,7 +36,7 @@ def test_merit_table_medians_quartiles_and_success_rate():
 def test_a_study_runs_every_seed_writes_its_table_and_skips_finished_seeds(tmp_path):
     out = tmp_path / "study"
     args = ["run", str(RECIPES / "sysid_mga.toml"), "--seeds", "0-2", "--out", str(out), "--quiet",
-            "--set", "run.generations=4", "--set", "population.size=10"]
+            "--set", "run.generations=4", "--set", "population.size=10", "--set", "run.figures=false"]
     assert cli.main(args) == 0
     study = json.loads((out / "study.json").read_text())
     assert study["seeds"] == [0, 1, 2] and [r["seed"] for r in study["runs"]] == [0, 1, 2]
@@ -49,39 +48,30 @@ def test_a_study_runs_every_seed_writes_its_table_and_skips_finished_seeds(tmp_p
     assert json.loads((out / "study.json").read_text())["table"] == study["table"]
 
 
-def _outcome(folder):
-    """What a run folder ended with, wall time aside."""
-    summary = json.loads((folder / "summary.json").read_text())
-    summary.pop("wall_time_s")
-    checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)
-    return summary, checkpoint["population"], checkpoint["history"]
-
-
 @pytest.mark.parametrize("recipe, budget", [
     ("single_pole.toml", ["task.max_steps=3000", "run.generations=6", "population.size=30"]),
-    ("double_pole.toml", ["task.max_steps=400", "run.generations=4", "population.size=20"]),
-    ("arm2_mga.toml", ["task.dt=0.01", "run.generations=3", "population.size=12"]),
+    pytest.param("double_pole.toml", ["task.max_steps=400", "run.generations=4", "population.size=20"],
+                 marks=pytest.mark.slow),
+    pytest.param("arm2_mga.toml", ["task.dt=0.01", "run.generations=3", "population.size=12"],
+                 marks=pytest.mark.slow),
     ("sysid_mga.toml", ["run.generations=4", "population.size=10"]),
 ])
-def test_seeds_run_together_end_exactly_as_each_seed_alone(recipe, budget, tmp_path):
-    overrides = ["task.figure_steps=20"] if "pole" in recipe else []
+def test_seeds_run_together_end_exactly_as_each_seed_alone(recipe, budget, tmp_path, same_end):
+    overrides = ["run.figures=false"]
     args = ["run", str(RECIPES / recipe), "--seeds", "0-2", "--quiet",
             *sum((["--set", s] for s in budget + overrides), [])]
     assert cli.main(args + ["--out", str(tmp_path / "together")]) == 0
     assert cli.main(args + ["--out", str(tmp_path / "alone"), "--one-at-a-time"]) == 0
     for seed in range(3):
-        together = _outcome(tmp_path / "together" / f"seed-{seed}")
-        alone = _outcome(tmp_path / "alone" / f"seed-{seed}")
-        assert together[0] == alone[0]
-        assert torch.equal(together[1], alone[1])
-        assert together[2] == alone[2]
+        same_end(tmp_path / "together" / f"seed-{seed}", tmp_path / "alone" / f"seed-{seed}")
     runs = json.loads((tmp_path / "together" / "study.json").read_text())["runs"]
     assert len({r["best_fitness"] for r in runs}) > 1  # the seeds really are different runs
 
 
-def test_a_stopped_study_run_together_resumes_to_the_same_end(tmp_path):
+@pytest.mark.slow  # 4 seeds, twice
+def test_a_stopped_study_run_together_resumes_to_the_same_end(tmp_path, same_end):
     recipe = RECIPES / "single_pole.toml"
-    budget = ["task.max_steps=3000", "population.size=30", "task.figure_steps=20",
+    budget = ["task.max_steps=3000", "population.size=30", "run.figures=false",
               "run.checkpoint_every=1", "run.generations=6"]
     args = ["run", str(recipe), "--seeds", "0-3", "--quiet", *sum((["--set", s] for s in budget), [])]
     assert cli.main(args + ["--out", str(tmp_path / "whole")]) == 0
@@ -95,5 +85,4 @@ def test_a_stopped_study_run_together_resumes_to_the_same_end(tmp_path):
         assert (parts / f"seed-{seed}" / "checkpoint.pt").exists()
     assert cli.main(args + ["--out", str(parts)]) == 0
     for seed in range(4):
-        whole, part = _outcome(tmp_path / "whole" / f"seed-{seed}"), _outcome(parts / f"seed-{seed}")
-        assert whole[0] == part[0] and torch.equal(whole[1], part[1]) and whole[2] == part[2]
+        same_end(parts / f"seed-{seed}", tmp_path / "whole" / f"seed-{seed}")

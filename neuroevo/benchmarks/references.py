@@ -187,7 +187,7 @@ def tune(out, tiny):
     return results
 
 
-def main(argv=None):
+def build_parser():
     parser = argparse.ArgumentParser(prog="python -m neuroevo.benchmarks.references",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", default=seed_text(REPORT_SEEDS), help="seeds, like 0-19")
@@ -195,7 +195,11 @@ def main(argv=None):
     parser.add_argument("--tiny", action="store_true", help="a smoke-test budget (2 generations of 8)")
     parser.add_argument("--tune", action="store_true",
                         help="instead, run the tuning candidates on the tuning seeds (TUNING_SEEDS)")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
     seeds, out = parse_seeds(args.seeds), Path(args.out)
     if args.tune:
         tune(out, args.tiny)

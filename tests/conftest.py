@@ -1,0 +1,29 @@
+"""What several test modules share."""
+import json
+
+import pytest
+import torch
+
+
+def run_outcome(folder):
+    """What a run folder ended with, wall time aside: (summary, population, history)."""
+    summary = json.loads((folder / "summary.json").read_text())
+    summary.pop("wall_time_s")
+    checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)
+    return summary, checkpoint["population"], checkpoint["history"]
+
+
+@pytest.fixture
+def same_end():
+    """A check that two run folders ended the same: summary, final population and history,
+    to the bit (wall time aside)."""
+    def check(folder, reference):
+        ours, theirs = run_outcome(folder), run_outcome(reference)
+        assert ours[0] == theirs[0] and torch.equal(ours[1], theirs[1]) and ours[2] == theirs[2]
+    return check
+
+
+@pytest.fixture
+def outcome():
+    """`run_outcome`: what a run folder ended with."""
+    return run_outcome
