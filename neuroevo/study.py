@@ -8,13 +8,12 @@ seeds already finished and resumes the others from their checkpoints.
 
 The seeds run together (``run_together``): each generation the populations of every unfinished
 run are evaluated in one batch, one rollout of R times the population rather than R rollouts.
-What that saves depends on the rollout: with the fused engine the README's 10-seed double-pole
-study takes 222 s against 855 s one seed at a time; with the eager rollout it saves nothing
-there (863 s), since a generation lasts as long as its longest balancing controller and the
-seeds' long rollouts seldom coincide. Each run keeps its
-own generator, optimizer, folder and checkpoints, and a row's rollout does not depend on the
-other rows of its batch, so every run ends exactly as the same seed run alone
-(tests/test_study.py). Optimizers that must evaluate inside their step (ASAGA judges offspring
+What that saves depends on the rollout: the fused engine's cost per step barely grows with
+the batch, so R populations cost little more than one; an eager cart-pole generation lasts as
+long as its longest balancing controller whatever the batch, and the seeds' long rollouts
+seldom coincide, so there it saves little. Each run keeps its own generator, optimizer,
+folder and checkpoints, and a row's rollout does not depend on the other rows of its batch,
+so every run ends exactly as the same seed run alone (tests/test_study.py). Optimizers that must evaluate inside their step (ASAGA judges offspring
 against parents; backpropagation needs the gradient) run their seeds one after another.
 
 Under torchrun (``neuroevo.distributed``) rank r runs the seeds ``seeds[r::N]`` of N ranks in

@@ -36,13 +36,13 @@ class CMAESOptimizer(SamplingOptimizer):
     dict holds what determines them exactly: ``x0``, ``sigma0``, lambda, the seed and every
     fitness told so far, a ``(generations, P)`` float64 tensor. Loading rebuilds the strategy
     and replays the asks and tells; ``cma`` is deterministic, so the rebuilt strategy is the
-    saved one to the bit (tests/test_references.py resumes a run and compares), at the cost of
-    one ask and tell per past generation (about 5 ms for 81 genes and lambda = 100). The
+    saved one to the bit (tests/test_optimizer_contract.py resumes and compares), at the cost
+    of one ask and tell per past generation. The
     ``cma`` version is saved too, and a state from another version is refused.
 
-    ``cma``'s linear algebra runs on one BLAS thread (``threadpoolctl``): on the shared 2-core
-    development machine a multi-threaded OpenBLAS made one ask of 81 genes take 270 ms against
-    1 ms on one thread.
+    ``cma``'s linear algebra runs on one BLAS thread (``threadpoolctl``): for these small
+    matrices a multi-threaded OpenBLAS spends far longer synchronizing its threads than
+    computing, and on a busy machine an ask became hundreds of times slower.
 
     Args:
         params: a population tensor ``(P, ...)`` or an iterable of them (P >= 2).
