@@ -9,11 +9,11 @@ from neuroevo.genomes import BinaryEncoding, BinaryField, binary_population, rea
 from neuroevo.modules import load_individual, module_population, population_forward
 from neuroevo.optim import (OPTIMIZERS, ASAGAOptimizer, BackpropOptimizer, CMAESOptimizer,
                             GenerationStats, GeneticOptimizer, MGAOptimizer, PopulationOptimizer,
-                            RandomSearchOptimizer, SGAOptimizer)
+                            PyCMAOptimizer, RandomSearchOptimizer, SGAOptimizer, SNESOptimizer)
 
 __all__ = [
     "ASAGAOptimizer", "BackpropOptimizer", "BatchedMLP", "BinaryEncoding", "BinaryField",
     "CMAESOptimizer", "GenerationStats", "GeneticOptimizer", "MGAOptimizer", "OPTIMIZERS",
-    "PopulationOptimizer", "RandomSearchOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
+    "PopulationOptimizer", "PyCMAOptimizer", "RandomSearchOptimizer", "SNESOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
     "load_individual", "module_population", "population_forward", "real_population",
 ]

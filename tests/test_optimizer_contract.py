@@ -18,6 +18,8 @@ SETTINGS = {
     "backprop": dict(lr=0.05, bounds=(-2, 2)),
     "random_search": dict(init_range=(-2, 2)),
     "cmaes": dict(sigma0=0.5, init_range=(-2, 2)),
+    "snes": dict(sigma0=0.5, init_range=(-2, 2)),
+    "pycma": dict(sigma0=0.5, init_range=(-2, 2)),
 }
 # Hyperparameters out of range, for each: the first key is the one the error must name.
 NAN, INF = math.nan, math.inf
@@ -38,6 +40,8 @@ BAD = {
                  {"missing_gradient": "ignore"}, {"bounds": (1.0, -1.0)}, {"bounds": (-0.5, 0.5)}],
     "random_search": [{"init_range": None}, {"init_range": (5.0, -5.0)}, {"init_range": (0.0, NAN)}],
     "cmaes": [{"sigma0": 0.0}, {"sigma0": -5.0}, {"sigma0": INF}, {"init_range": (1.0, 1.0)}],
+    "snes": [{"sigma0": 0.0}, {"eta_mean": -1.0}, {"eta_sigma": INF}, {"init_range": (2.0, 1.0)}],
+    "pycma": [{"sigma0": 0.0}, {"sigma0": -5.0}, {"sigma0": INF}, {"init_range": (1.0, 1.0)}],
 }
 NAMES = list(OPTIMIZERS)
 

@@ -11,7 +11,7 @@ import torch
 
 from neuroevo import cli
 from neuroevo.benchmarks import references
-from neuroevo.optim.cmaes import CMAESOptimizer
+from neuroevo.optim.pycma import PyCMAOptimizer
 from neuroevo.optim.random_search import RandomSearchOptimizer
 from neuroevo.run import Run
 from neuroevo.study import parse_seeds
@@ -45,7 +45,7 @@ def test_cmaes_is_pycma_told_the_negated_fitness():
     """The wrapper's populations are those of a CMAEvolutionStrategy driven by hand with the
     same seed, x0, sigma0 and draws: the algorithm is pycma's, not a reimplementation."""
     population = torch.zeros(12, 5, dtype=torch.float64)
-    optimizer = CMAESOptimizer(population, sigma0=0.3, init_range=(-1.0, 1.0),
+    optimizer = PyCMAOptimizer(population, sigma0=0.3, init_range=(-1.0, 1.0),
                                generator=torch.Generator().manual_seed(1))
     rng = np.random.default_rng(optimizer.seed)
     es = cma.CMAEvolutionStrategy(np.zeros(5), 0.3, {"popsize": 12, "verbose": -9, "verb_log": 0,
@@ -63,7 +63,7 @@ def test_cmaes_maximizes():
     """A 20-D shifted sphere, fitness 1 / (1 + |x - t|^2), 60 generations of 16: from about 0.1
     to above 0.9 (seed 0; measured 0.99)."""
     population = torch.zeros(16, 20, dtype=torch.float64)
-    optimizer = CMAESOptimizer(population, sigma0=0.5, init_range=(-1.0, 1.0),
+    optimizer = PyCMAOptimizer(population, sigma0=0.5, init_range=(-1.0, 1.0),
                                generator=torch.Generator().manual_seed(0))
     target = torch.linspace(-1, 1, 20, dtype=torch.float64)
     first = optimizer.step(sphere_fitness(population, target))
@@ -97,7 +97,7 @@ def test_cmaes_runs_interleaved_step_for_step_end_as_each_alone():
 
     def make(seed):
         population = torch.zeros(8, 6, dtype=torch.float64)
-        return population, CMAESOptimizer(population, sigma0=0.5, generator=torch.Generator().manual_seed(seed))
+        return population, PyCMAOptimizer(population, sigma0=0.5, generator=torch.Generator().manual_seed(seed))
 
     alone = []
     for seed in (0, 1):

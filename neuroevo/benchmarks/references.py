@@ -88,7 +88,7 @@ def variant(task_recipe, optimizer_recipe, generations, path):
     recipe = load_recipe(RECIPES / task_recipe)
     if optimizer_recipe is not None:
         recipe["optimizer"] = load_recipe(RECIPES / optimizer_recipe)["optimizer"]
-    if recipe["optimizer"]["name"] == "cmaes":
+    if recipe["optimizer"]["name"] == "pycma":
         lo, hi = recipe["population"]["init_range"]
         recipe["optimizer"]["sigma0"] = recipe["optimizer"]["sigma0"] * (hi - lo) / 2
     recipe["run"]["generations"] = generations

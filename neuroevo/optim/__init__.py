@@ -9,12 +9,15 @@ from neuroevo.optim.base import GenerationStats, PopulationOptimizer
 from neuroevo.optim.cmaes import CMAESOptimizer
 from neuroevo.optim.genetic import GeneticOptimizer
 from neuroevo.optim.mga import MGAOptimizer
+from neuroevo.optim.pycma import PyCMAOptimizer
 from neuroevo.optim.random_search import RandomSearchOptimizer
 from neuroevo.optim.sga import SGAOptimizer
+from neuroevo.optim.snes import SNESOptimizer
 
 OPTIMIZERS = {"sga": SGAOptimizer, "mga": MGAOptimizer, "asaga": ASAGAOptimizer,
               "backprop": BackpropOptimizer, "random_search": RandomSearchOptimizer,
-              "cmaes": CMAESOptimizer}
+              "cmaes": CMAESOptimizer, "snes": SNESOptimizer, "pycma": PyCMAOptimizer}
 
 __all__ = ["OPTIMIZERS", "ASAGAOptimizer", "BackpropOptimizer", "CMAESOptimizer", "GenerationStats",
-           "GeneticOptimizer", "MGAOptimizer", "PopulationOptimizer", "RandomSearchOptimizer", "SGAOptimizer"]
+           "GeneticOptimizer", "MGAOptimizer", "PopulationOptimizer", "PyCMAOptimizer", "RandomSearchOptimizer", "SGAOptimizer",
+           "SNESOptimizer"]

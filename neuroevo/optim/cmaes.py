@@ -1,117 +1,136 @@
-"""CMA-ES as a reference optimizer: a thin wrapper over the ``cma`` package (pycma, N. Hansen),
-behind the ask/evaluate/tell step of `neuroevo.optim.base.SamplingOptimizer`.
+"""CMA-ES, the covariance matrix adaptation evolution strategy, natively in torch.
 
-Install it with the ``bench`` extra (``pip install -e '.[bench]'``; the ``test`` extra has it
-too). Nothing of the algorithm is reimplemented here: ``cma.CMAEvolutionStrategy`` asks for
-the population, is told the negated fitness (it minimizes, the run maximizes) and adapts its
-mean, step size, covariance matrix and evolution paths itself (Hansen and Ostermeier 2001;
-Hansen 2016, "The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772).
+The equations are those of N. Hansen, "The CMA Evolution Strategy: A Tutorial" (2016,
+arXiv:1604.00772), with its default settings (Table 1) and positive recombination weights
+(its eq. 49 with the negative weights left out, the original non-active CMA-ES); numbers
+(N) below are that tutorial's equation numbers. Fitness is maximized: candidates are ranked
+from the fittest. `neuroevo.optim.pycma` wraps Hansen's own implementation (pycma) as the
+cross-check (tests/test_cmaes.py compares the two on quadratics).
 """
-import warnings
+import math
 
-import numpy as np
 import torch
 
 from neuroevo.genomes import check_bounds
 from neuroevo.optim.base import SamplingOptimizer, check_positive
 
-try:  # the optional ``bench`` extra
-    import cma
-    from threadpoolctl import threadpool_limits
-except ImportError:
-    cma = None
+
+def default_population_size(n_genes):
+    """lambda = 4 + floor(3 ln n), eq. (48)."""
+    return 4 + int(3 * math.log(n_genes))
+
+
+def strategy_constants(n, population_size):
+    """The default strategy parameters of the tutorial's Table 1 for dimension ``n`` and
+    lambda = ``population_size``: a dict of the recombination weights (eq. 49, positive part,
+    normalized to sum 1), mu, mu_eff, c_sigma and d_sigma (eq. 55), c_c (eq. 56), c_1 (eq. 57),
+    c_mu (eq. 58) and E||N(0, I)|| (the approximation below eq. 54)."""
+    mu = population_size // 2
+    raw = math.log((population_size + 1) / 2) - torch.log(torch.arange(1, mu + 1, dtype=torch.float64))
+    weights = raw / raw.sum()
+    mu_eff = float(1 / (weights**2).sum())
+    c_sigma = (mu_eff + 2) / (n + mu_eff + 5)
+    c_1 = 2 / ((n + 1.3) ** 2 + mu_eff)
+    return {
+        "weights": weights, "mu": mu, "mu_eff": mu_eff, "c_sigma": c_sigma,
+        "d_sigma": 1 + 2 * max(0.0, math.sqrt((mu_eff - 1) / (n + 1)) - 1) + c_sigma,
+        "c_c": (4 + mu_eff / n) / (n + 4 + 2 * mu_eff / n),
+        "c_1": c_1,
+        "c_mu": min(1 - c_1, 2 * (mu_eff - 2 + 1 / mu_eff) / ((n + 2) ** 2 + mu_eff)),
+        "chi_n": math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2)),
+    }
+
+
+def cmaes_update(state, ranked_y, constants, generation):
+    """One generation's update of the strategy ``state`` (mean, sigma, C, p_sigma, p_c, and
+    C's eigendecomposition B, D) from the steps ``ranked_y`` = (x_i - m) / sigma of the mu
+    fittest candidates, fittest first, ``(mu, n)``; ``generation`` counts from 0. Returns the
+    new state (a dict of float64 tensors and floats), eqs. (39)-(47)."""
+    c = constants
+    n = ranked_y.shape[1]
+    y_w = c["weights"] @ ranked_y  # eq. (41)
+    mean = state["mean"] + state["sigma"] * y_w  # eq. (42), c_m = 1
+    inv_sqrt_c = state["B"] @ torch.diag(1 / state["D"]) @ state["B"].T
+    p_sigma = (1 - c["c_sigma"]) * state["p_sigma"] + \
+        math.sqrt(c["c_sigma"] * (2 - c["c_sigma"]) * c["mu_eff"]) * (inv_sqrt_c @ y_w)  # eq. (43)
+    norm = float(p_sigma.norm())
+    sigma = state["sigma"] * math.exp(c["c_sigma"] / c["d_sigma"] * (norm / c["chi_n"] - 1))  # eq. (44)
+    h_sigma = norm / math.sqrt(1 - (1 - c["c_sigma"]) ** (2 * (generation + 1))) < \
+        (1.4 + 2 / (n + 1)) * c["chi_n"]  # the stall of p_c, below eq. (46)
+    p_c = (1 - c["c_c"]) * state["p_c"] + \
+        h_sigma * math.sqrt(c["c_c"] * (2 - c["c_c"]) * c["mu_eff"]) * y_w  # eq. (45)
+    delta_h = (1 - h_sigma) * c["c_c"] * (2 - c["c_c"])
+    rank_mu = (ranked_y * c["weights"][:, None]).T @ ranked_y
+    C = (1 + c["c_1"] * delta_h - c["c_1"] - c["c_mu"]) * state["C"] + \
+        c["c_1"] * torch.outer(p_c, p_c) + c["c_mu"] * rank_mu  # eq. (47), sum of weights 1
+    C = (C + C.T) / 2  # symmetric to the last bit, so that eigh sees a symmetric matrix
+    eigenvalues, B = torch.linalg.eigh(C)
+    D = eigenvalues.clamp(min=1e-300).sqrt()
+    return {"mean": mean, "sigma": sigma, "C": C, "p_sigma": p_sigma, "p_c": p_c, "B": B, "D": D}
 
 
 class CMAESOptimizer(SamplingOptimizer):
-    """CMA-ES over the population's strings; the population size P is its lambda.
+    """CMA-ES over the population's strings: the population size P is lambda (the literature's
+    default is `default_population_size`), every hyperparameter of the strategy the tutorial's
+    default for n genes and lambda = P.
 
-    At construction the first population is asked from ``cma`` and written over the tensors;
-    each ``step(fitness)`` tells ``cma`` the strings it asked for with ``-fitness`` and writes
-    the next ask. Its normal draws come from a ``numpy`` generator seeded with a number drawn
-    once from ``generator`` (the run's ``torch.Generator``), through ``cma``'s ``randn``
-    option, so no global random state is read or changed.
-
-    State: rather than copying ``cma``'s internal objects (mean, step size, covariance and its
-    eigendecomposition, both evolution paths, the lazy-update counters, the sampler), the state
-    dict holds what determines them exactly: ``x0``, ``sigma0``, lambda, the seed and every
-    fitness told so far, a ``(generations, P)`` float64 tensor. Loading rebuilds the strategy
-    and replays the asks and tells; ``cma`` is deterministic, so the rebuilt strategy is the
-    saved one to the bit (tests/test_optimizer_contract.py resumes and compares), at the cost
-    of one ask and tell per past generation. The
-    ``cma`` version is saved too, and a state from another version is refused.
-
-    ``cma``'s linear algebra runs on one BLAS thread (``threadpoolctl``): for these small
-    matrices a multi-threaded OpenBLAS spends far longer synchronizing its threads than
-    computing, and on a busy machine an ask became hundreds of times slower.
+    At construction the first population is drawn, x_k = m + sigma B D z_k with z_k standard
+    normal (eqs. 38-40), and written over the tensors; each ``step(fitness)`` ranks the
+    population it wrote, updates the strategy (`cmaes_update`) and writes the next draw. Every
+    draw comes from the run's ``torch.Generator``, in float64, on the population's device.
 
     Args:
-        params: a population tensor ``(P, ...)`` or an iterable of them (P >= 2).
+        params: a population tensor ``(P, ...)`` or an iterable of them (P >= 4, so that
+            mu = P // 2 >= 2).
         sigma0: the initial step size, finite > 0.
-        init_range: ``(lo, hi)`` of the initial weights: the initial mean ``x0`` is its centre
-            in every gene (the run layer passes the recipe's ``population.init_range``);
-            None takes the mean of the given population's rows.
-        generator: the ``torch.Generator`` the seed is drawn from.
+        init_range: ``(lo, hi)`` of the initial weights: the initial mean is its centre in
+            every gene (the run layer passes the recipe's ``population.init_range``); None
+            takes the mean of the given population's rows.
+        generator: the ``torch.Generator`` the draws come from (on the population's device).
     """
 
     def __init__(self, params, *, sigma0=0.5, init_range=None, generator=None):
-        if cma is None:
-            raise ValueError("CMAESOptimizer needs the cma and threadpoolctl packages: "
-                             "pip install 'neuroevo[bench]'")
         super().__init__(params, dict(sigma0=sigma0, init_range=init_range), generator)
+        if self.population_size < 4:
+            raise ValueError(f"CMA-ES needs a population of at least 4 (mu >= 2), got {self.population_size}")
+        self.constants = strategy_constants(self.n_genes, self.population_size)
         init_range = self.param_groups[0]["init_range"]
-        if init_range is None:
-            self.x0 = self._flat().mean(0).cpu()
-        else:
-            self.x0 = torch.full((self.n_genes,), (init_range[0] + init_range[1]) / 2, dtype=torch.float64)
-        self.seed = int(torch.randint(2**31 - 1, (1,), generator=self.generator,
-                                      device=self.generator.device))
-        self._start()
+        mean = self._flat().mean(0) if init_range is None else \
+            torch.full((self.n_genes,), sum(init_range) / 2, dtype=torch.float64, device=self.device)
+        eye = torch.eye(self.n_genes, dtype=torch.float64, device=self.device)
+        zeros = torch.zeros_like(mean)
+        self.strategy = {"mean": mean, "sigma": float(self.param_groups[0]["sigma0"]), "C": eye,
+                         "p_sigma": zeros, "p_c": zeros.clone(), "B": eye.clone(),
+                         "D": torch.ones_like(mean)}
         self._write(self._ask())
 
     def check_group(self, group):
         check_positive("sigma0", group["sigma0"])
-        group["sigma0"] = float(group["sigma0"])
         if group["init_range"] is not None:
             group["init_range"] = check_bounds(group["init_range"], "init_range")
-
-    def _start(self):
-        """A fresh strategy from x0, sigma0 and the seed; nothing told yet."""
-        rng = np.random.default_rng(self.seed)
-        options = {"popsize": self.population_size, "randn": lambda n, dim: rng.standard_normal((n, dim)),
-                   "verbose": -9, "verb_disp": 0, "verb_log": 0, "verb_filenameprefix": ""}
-        self.es = cma.CMAEvolutionStrategy(self.x0.numpy(), self.param_groups[0]["sigma0"], options)
-        self.told = torch.empty(0, self.population_size, dtype=torch.float64)
 
     @property
     def sigma(self):
         """The current overall step size."""
-        return float(self.es.sigma)
+        return self.strategy["sigma"]
 
     def _ask(self):
-        with threadpool_limits(1):
-            self.asked = self.es.ask()
-        return torch.as_tensor(np.asarray(self.asked), dtype=torch.float64, device=self.device)
+        s = self.strategy
+        z = torch.randn(self.population_size, self.n_genes, generator=self.generator,
+                        dtype=torch.float64, device=self.device)
+        return s["mean"] + s["sigma"] * (z * s["D"]) @ s["B"].T  # eqs. (38)-(40)
 
     def _tell(self, fitness):
-        # flat fitness (a whole population failing at once) is expected early on: no warning
-        with warnings.catch_warnings(), threadpool_limits(1):
-            warnings.simplefilter("ignore")
-            self.es.tell(self.asked, (-fitness).tolist())
-        self.told = torch.cat((self.told, fitness.cpu().unsqueeze(0)))
+        order = torch.argsort(fitness, descending=True, stable=True)[:self.constants["mu"]]
+        ranked_y = (self._flat()[order] - self.strategy["mean"]) / self.strategy["sigma"]
+        self.strategy = cmaes_update(self.strategy, ranked_y, self.constants, self.generation)
 
     def _algorithm_state(self):
-        return {"x0": self.x0.clone(), "seed": self.seed, "told": self.told.clone(),
-                "cma_version": cma.__version__}
+        return {"strategy": {k: v.clone() if torch.is_tensor(v) else v for k, v in self.strategy.items()}}
 
     def _load_algorithm_state(self, state):
-        if state["cma_version"] != cma.__version__:
-            raise ValueError(f"the state was saved with cma {state['cma_version']}, this is "
-                             f"cma {cma.__version__}: the replay would not be exact")
-        self.x0, self.seed = state["x0"].to(torch.float64), int(state["seed"])
-        if self.x0.shape != (self.n_genes,) or state["told"].shape[1:] != (self.population_size,):
-            raise ValueError("the state dict's strings or population size do not match this optimizer's")
-        self._start()
-        self._ask()
-        for fitness in state["told"]:
-            self._tell(fitness)
-            self._ask()
+        strategy = state["strategy"]
+        if set(strategy) != set(self.strategy) or strategy["mean"].shape != (self.n_genes,):
+            raise ValueError("its strategy does not fit this optimizer's genes")
+        self.strategy = {k: v.to(self.device, torch.float64) if torch.is_tensor(v) else float(v)
+                         for k, v in strategy.items()}
