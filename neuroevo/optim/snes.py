@@ -13,7 +13,6 @@ import torch
 
 from neuroevo.genomes import check_bounds
 from neuroevo.optim.base import SamplingOptimizer, check_positive
-from neuroevo.optim.cmaes import default_population_size
 
 def utilities(population_size):
     """The rank-based fitness shaping, fittest first: u_k = max(0, ln(lambda / 2 + 1) - ln k)
@@ -36,7 +35,7 @@ def snes_update(mean, sigma, ranked_s, eta_mean, eta_sigma):
 
 class SNESOptimizer(SamplingOptimizer):
     """SNES over the population's strings: the population size P is lambda (the paper's default
-    is `default_population_size`).
+    is `neuroevo.optim.cmaes.default_population_size`, the same).
 
     At construction the first population mean + sigma * s_k (s_k standard normal) is drawn and
     written over the tensors; each ``step(fitness)`` ranks it, updates mean and sigma
