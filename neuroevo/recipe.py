@@ -107,9 +107,29 @@ def parse_override(text):
     return section, key.strip(), value
 
 
-def load_recipe(path, overrides=()):
-    """The recipe at ``path`` as a dict of its four tables, with ``--set`` overrides applied."""
+# The recipes that ship with neuroevo: inside the package in an installed wheel (pyproject.toml
+# maps the repository's recipes/ there), at the top of the repository in a checkout.
+_PACKAGE = Path(__file__).resolve().parent
+RECIPES = _PACKAGE / "recipes" if (_PACKAGE / "recipes").is_dir() else _PACKAGE.parent / "recipes"
+
+
+def find_recipe(path):
+    """``path`` itself when it names a ``.toml`` file or an existing path; otherwise the
+    shipped recipe of that name (``"single_pole"`` is ``RECIPES / "single_pole.toml"``)."""
     path = Path(path)
+    if path.suffix == ".toml" or path.exists():
+        return path
+    known = sorted(recipe.stem for recipe in RECIPES.glob("*.toml"))
+    if str(path) not in known:
+        raise RecipeError(f"no recipe file {path} and no shipped recipe of that name"
+                          f"{_suggest(str(path), known)}; shipped recipes: {', '.join(known)}")
+    return RECIPES / f"{path}.toml"
+
+
+def load_recipe(path, overrides=()):
+    """The recipe at ``path`` (or the shipped recipe of that name, see ``find_recipe``) as a
+    dict of its four tables, with ``--set`` overrides applied."""
+    path = find_recipe(path)
     try:
         recipe = tomllib.loads(path.read_text())
     except FileNotFoundError:

@@ -14,15 +14,16 @@ import numpy as np
 import torch
 from matplotlib.patches import Rectangle
 
-from neuroevo.recipe import load_recipe
+from neuroevo.recipe import RECIPES, load_recipe
 from neuroevo.rollouts.eager import simulate
 from neuroevo.run import resolve
 from neuroevo.study import run_study
 
 BUDGET_ENV = "NEUROEVO_NOTEBOOK_BUDGET"
 BUDGETS = ("full", "small")
-REPO = Path(__file__).resolve().parents[2]  # the notebooks find it here, wherever they run
-RECIPES = REPO / "recipes"
+# The checkout the notebooks live in, whose runs/ holds the README's studies (the notebooks find
+# it here, wherever they run); the recipes they run are neuroevo.recipe.RECIPES.
+REPO = Path(__file__).resolve().parents[2]
 
 
 def notebook_budget(environ=None):

@@ -37,9 +37,9 @@ from pathlib import Path
 
 import torch
 
+from neuroevo.recipe import RECIPES
 from neuroevo.study import parse_seeds, run_study
 
-RECIPES = Path(__file__).resolve().parent.parent.parent / "recipes"
 # (arm, case, MGA recipe, BP recipe)
 CASES = [
     ("1-link", "differentiable", "arm1_mga.toml", "arm1_bp.toml"),

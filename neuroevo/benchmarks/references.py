@@ -32,11 +32,10 @@ from pathlib import Path
 import torch
 
 from neuroevo.tasks.generalization import generalization_score
-from neuroevo.recipe import dump_recipe, load_recipe
+from neuroevo.recipe import RECIPES, dump_recipe, load_recipe
 from neuroevo.run import resolve
 from neuroevo.study import parse_seeds, run_study
 
-RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 REPORT_SEEDS = tuple(range(20))
 TUNING_SEEDS = tuple(range(100, 105))  # recipes/double_pole_tuned.toml was tuned on these
 # the paper's recommended ranges (section 3), within which the tuned recipe was chosen

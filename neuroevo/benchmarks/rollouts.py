@@ -68,13 +68,13 @@ from pathlib import Path
 import torch
 
 from neuroevo.controllers import BatchedMLP
+from neuroevo.recipe import RECIPES, load_recipe
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, compile_enabled
 from neuroevo.rollouts.eager import balance_steps
 from plants import DoublePole, SinglePole
 
 NO_FAIL = dict(track_limit=1e9, angle_limit=1e6)  # so every individual runs every step
 PLANTS = {"SinglePole": (SinglePole, 0.1), "DoublePole": (DoublePole, math.radians(2.5))}
-RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 RECIPE = RECIPES / "double_pole.toml"
 ARM_RECIPES = ("arm1_mga.toml", "arm2_mga.toml")
 
@@ -185,14 +185,10 @@ def measure(plant_name, size, steps, notes):
     return rows, first_call
 
 
-def generation(notes):
+def generation():
     """One MGA generation of recipes/double_pole.toml, engine and eager, from seed 0."""
-    from neuroevo.recipe import load_recipe
     from neuroevo.run import initial_population, make_optimizer, resolve
 
-    if not RECIPE.exists():
-        notes.add(f"{RECIPE} not found: the generation row is skipped")
-        return None
     setup = resolve(load_recipe(RECIPE))
     task = setup.task
 
@@ -226,19 +222,15 @@ def generation(notes):
             "mean_steps": float(fitness.mean()), "best_steps_eager": int(eager_fit.max())}
 
 
-def arms(notes):
+def arms():
     """The arm fitness of recipes/arm1_mga.toml and arm2_mga.toml (population 100, 1,000
     steps) from a random population: `tracking_error_fast` against the eager
     `tracking_error`, each the best of repeated runs after a warm-up (compile) call."""
     from neuroevo.rollouts.engine import tracking_error_fast
-    from neuroevo.recipe import load_recipe
     from neuroevo.run import initial_population, resolve
 
     rows = []
     for name in ARM_RECIPES:
-        if not (RECIPES / name).exists():
-            notes.add(f"{RECIPES / name} not found: its arm row is skipped")
-            continue
         setup = resolve(load_recipe(RECIPES / name))
         task = setup.task
         genomes = initial_population(setup, torch.Generator().manual_seed(0))
@@ -343,8 +335,8 @@ def run(populations, steps, *, with_generation=True):
                     "torch": torch.__version__},
         "steps": steps, "populations": list(populations), "compiled": probe.compiled and compiled,
         "rows": rows, "ratios": ratios, "first_call_s": first_call,
-        "generation": generation(notes) if with_generation else None,
-        "arms": arms(notes) if with_generation else None,
+        "generation": generation() if with_generation else None,
+        "arms": arms() if with_generation else None,
         "agreement": agreement() if with_generation else None,
         "notes": sorted(notes),
     }
