@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup run test notebooks
+.PHONY: setup run test test-fast notebooks
 
 $(BIN)/neuroevo: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -18,6 +18,11 @@ run: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# Without the slow tests (compiles, notebooks, torchrun launches, the wheel build): for working
+# on the code. `make test`, which CI runs, runs them all.
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow"
 
 # Every notebook at full budget, outputs written in place (each runs from notebooks/).
 notebooks: setup
