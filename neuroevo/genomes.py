@@ -56,7 +56,7 @@ class BinaryEncoding:
 
     Field ``j`` with integer value ``k`` (its bits read most significant first) decodes to
     ``lo + k (hi - lo) / 2**bits``. This is the decoding under which the paper's reported
-    p2 = -0.375 is the representable value nearest the true -0.371 (DESIGN.md section 3);
+    p2 = -0.375 is the representable value nearest the true -0.371 (docs/design.md, section 2.7);
     dividing by ``2**bits - 1`` would give -0.370 instead.
     """
 

@@ -28,7 +28,7 @@ class DoublePole(CartPole):
 
     The paper prints this as eqs. (12)-(14) with errors: the pole-2 term of (12) carries the
     wrong sign, (14) has "+ x_dd cos th_2", and (13)-(14) write th_dot for th_ddot. As
-    printed they do not conserve energy at u = 0 (DESIGN.md section 3); the form above
+    printed they do not conserve energy at u = 0 (docs/design.md, section 2.3); the form above
     agrees with (10), (11) and (13) and with m2 = 0 reduces to the single pole exactly.
 
     Friction, the literature's standard benchmark (Wieland 1991; the equations of Gomez and

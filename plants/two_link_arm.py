@@ -27,7 +27,7 @@ class TwoLinkArm(ODEPlant):
 
     The paper's eqs. (17)-(18) print this model garbled (misplaced brackets, stray "Y_i"
     symbols where the accelerations belong, a Coriolis term q1_d q2_d where 2 q1_d q2_d
-    belongs); DESIGN.md section 3 records the reading.
+    belongs); docs/design.md, section 2.5, records the reading.
 
     Args:
         m1, m2: link masses in kg (> 0), paper 10 and 5.

@@ -1,4 +1,4 @@
-"""Populations and the paper's binary decoding (section 4.1, DESIGN.md section 3)."""
+"""Populations and the paper's binary decoding (section 4.1, docs/design.md section 2.7)."""
 import pytest
 import torch
 

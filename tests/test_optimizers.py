@@ -1,4 +1,4 @@
-"""The torch.optim-shaped contract of every genetic optimizer (DESIGN.md section 2)."""
+"""The torch.optim-shaped contract of every genetic optimizer (docs/design.md section 1.1)."""
 import pytest
 import torch
 from torch import nn

@@ -1,4 +1,4 @@
-"""The contract every dynamic plant keeps (DESIGN.md section 2), checked over a registry."""
+"""The contract every dynamic plant keeps (docs/design.md section 1.3), checked over a registry."""
 
 import itertools
 import math

@@ -1,4 +1,4 @@
-"""DoublePole (Wieland's frictionless form, DESIGN.md section 3) against the single pole
+"""DoublePole (Wieland's frictionless form, docs/design.md section 2.3) against the single pole
 and against first-principles energy."""
 
 import math

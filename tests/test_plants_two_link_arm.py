@@ -1,4 +1,4 @@
-"""TwoLinkArm (Spong's planar form, DESIGN.md section 3) against a Lagrangian derived by
+"""TwoLinkArm (Spong's planar form, docs/design.md section 2.5) against a Lagrangian derived by
 autograd from the geometry of two uniform links, and the structure of M and C."""
 
 import pytest

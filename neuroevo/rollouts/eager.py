@@ -81,7 +81,7 @@ def tracking_error(
 ) -> Tensor | tuple[Tensor, Tensor]:
     """Integrated squared tracking error of each individual on an arm, Tensor (P,): the
     denominator of the arm fitness, eq. (20) read as
-    integral sum_i (e_i^2 + e_i_dot^2) dt (DESIGN.md section 3).
+    integral sum_i (e_i^2 + e_i_dot^2) dt (docs/design.md, section 2.6).
 
     The arm state is (q, q_dot) with J joint angles first and J rates after, (P, 2 J).
     `q_desired` and `qd_desired` are (n_steps, J), the path at t_k = k plant.dt. At each

@@ -9,7 +9,7 @@
 
 `network` is a `BatchedMLP` and `genomes` its (P, n_weights) population.
 
-How it is fast (DESIGN.md section 4: per-call overhead, not arithmetic, dominates at the
+How it is fast (docs/design.md, section 4: per-call overhead, not arithmetic, dominates at the
 paper's population of 100; on this machine a compiled call costs about 26 us whatever it
 does):
 

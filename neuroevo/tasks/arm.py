@@ -1,4 +1,5 @@
-"""Robot-arm tracking, the paper's section 4.3: one link (eq. 16) or two (DESIGN.md)."""
+"""Robot-arm tracking, the paper's section 4.3: one link (eq. 16) or two (Spong's
+form, docs/design.md section 2.5)."""
 import math
 from dataclasses import dataclass, field
 

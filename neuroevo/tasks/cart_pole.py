@@ -1,5 +1,6 @@
-"""Cart-pole balancing, the paper's section 4.2: one pole (eqs. 10-11) or two (DESIGN.md), and
-the literature's standard double pole (Markov and non-Markov; recipes/double_pole_standard*.toml)."""
+"""Cart-pole balancing, the paper's section 4.2: one pole (eqs. 10-11) or two (Wieland's form,
+docs/design.md section 2.3), and the literature's standard double pole (Markov and non-Markov;
+recipes/double_pole_standard*.toml)."""
 import math
 from dataclasses import dataclass
 
