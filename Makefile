@@ -16,13 +16,14 @@ setup: $(BIN)/neuroevo
 run: setup
 	$(BIN)/neuroevo run recipes/single_pole.toml
 
+# -n auto: one pytest worker per core (pytest-xdist).
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 # Without the slow tests (compiles, notebooks, torchrun launches, the wheel build): for working
 # on the code. `make test`, which CI runs, runs them all.
 test-fast: setup
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n auto -m "not slow"
 
 # Every notebook at full budget, outputs written in place (each runs from notebooks/).
 notebooks: setup
