@@ -45,7 +45,20 @@ def test_batched_mlp_refuses_wrong_shapes():
     with pytest.raises(ValueError, match="n_inputs = 4"):
         net(torch.zeros(3, 61), torch.zeros(3, 5))
     with pytest.raises(ValueError, match="n_hidden"):
-        BatchedMLP(4, 0)
+        BatchedMLP(4, -1)
+    with pytest.raises(ValueError, match="n_inputs"):
+        BatchedMLP(True, 3)
+
+
+def test_without_a_hidden_layer_the_inputs_feed_the_output():
+    """The literature's small cart-pole network: u = scale f(w . x + w_bias), 7 weights."""
+    net = BatchedMLP(6, 0, 1, output_scale=10.0)
+    g = torch.Generator().manual_seed(1)
+    genomes = torch.rand(5, net.n_weights, generator=g, dtype=torch.float64) * 2 - 1
+    x = torch.randn(5, 6, generator=g, dtype=torch.float64)
+    expected = 10 * (-1 + 2 / (1 + torch.exp(-((x * genomes[:, :6]).sum(1) + genomes[:, 6]))))
+    assert net.n_weights == 7
+    torch.testing.assert_close(net(genomes, x).squeeze(1), expected, rtol=1e-13, atol=1e-13)
 
 
 def test_module_population_forward_equals_a_loop_over_individuals():

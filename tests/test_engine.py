@@ -227,9 +227,10 @@ def test_a_plant_without_fused_formulas_runs_the_kernel_around_its_own_step():
     torch.testing.assert_close(count.long(), expected, rtol=0, atol=0)
 
 
-def test_network_as_explicit_sums_equals_batched_mlp():
+@pytest.mark.parametrize("hidden", [10, 0])
+def test_network_as_explicit_sums_equals_batched_mlp(hidden):
     for outputs in (1, 2):
-        network = BatchedMLP(6, 10, outputs, output_scale=10.0, bias=0.5)
+        network = BatchedMLP(6, hidden, outputs, output_scale=10.0, bias=0.5)
         genomes = torch.rand(300, network.n_weights, dtype=torch.float64) * 20 - 10
         x = torch.randn(300, 6, dtype=torch.float64)
         hidden_w, output_w = engine.kernel_weights(network, genomes)

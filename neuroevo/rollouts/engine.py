@@ -321,7 +321,7 @@ def _exp(x: Tensor) -> Tensor:
 
 def kernel_weights(network, genomes: Tensor) -> tuple[Tensor, Tensor]:
     """(P, n_weights) genomes laid out for the kernel, negated: (n_inputs + 1, n_hidden, P)
-    and (n_hidden + 1, n_outputs, P), contiguous, the bias rows times the bias node's value."""
+    and (n_features + 1, n_outputs, P), contiguous, the bias rows times the bias node's value."""
     hidden, output = network.unflatten(genomes)
     hidden_w = -hidden.permute(1, 2, 0).contiguous()
     output_w = -output.permute(1, 2, 0).contiguous()
@@ -336,13 +336,13 @@ def _network(network):
     as printed, f(a) = 2 / (1 + e^-a) - 1: equal to `bipolar_sigmoid`'s tanh(a / 2) up to
     round-off (a few units in the last place of 1)."""
     n_inputs, n_hidden, n_outputs = network.n_inputs, network.n_hidden, network.n_outputs
-    scale = network.output_scale
+    n_features, scale = network.n_features, network.output_scale
 
     def f(neg_a):
         return 2.0 / (1.0 + _exp(neg_a)) - 1.0
 
     def outputs(xs: Components, neg_hidden_w: Tensor, neg_output_w: Tensor) -> Components:
-        hidden = []
+        hidden = [] if n_hidden else list(xs)  # without a hidden layer the inputs feed the outputs
         for j in range(n_hidden):
             neg_a = xs[0] * neg_hidden_w[0, j]
             for i in range(1, n_inputs):
@@ -351,9 +351,9 @@ def _network(network):
         result = []
         for k in range(n_outputs):
             neg_o = hidden[0] * neg_output_w[0, k]
-            for j in range(1, n_hidden):
+            for j in range(1, n_features):
                 neg_o = neg_o + hidden[j] * neg_output_w[j, k]
-            result.append(scale * f(neg_output_w[n_hidden, k] + neg_o))
+            result.append(scale * f(neg_output_w[n_features, k] + neg_o))
         return tuple(result)
 
     return outputs

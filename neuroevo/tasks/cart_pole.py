@@ -38,6 +38,12 @@ class CartPoleTask:
     first of equals) also balances ``max_steps`` steps from the start state and then 1,000
     steps from at least ``generalization_threshold`` of the 625 states of
     `neuroevo.tasks.generalization` (`champion_test`).
+
+    ``hidden = 0`` is the literature's network without a hidden layer (the inputs and a bias
+    feed the output). ``robust_starts`` > 0 makes the success test robust: a controller that
+    passes it must also balance ``max_steps`` from each of ``robust_starts`` start states whose
+    first pole angle is moved by at most ``robust_perturbation`` rad (`robust_offsets`), so a
+    success that rests on the rounding of one trajectory does not count.
     """
 
     poles: int = 1
@@ -59,6 +65,8 @@ class CartPoleTask:
     fitness_kind: str = "steps"  # "steps" (the paper's) or "damping" (Gruau et al. 1996)
     eval_steps: int = 1000  # the damping fitness's rollout, in network actions
     generalization_threshold: int = 200  # the damping task's success: states of 625 balanced
+    robust_starts: int = 0  # perturbed start states the successful champion must also balance
+    robust_perturbation: float = 1e-6  # rad: the largest move of the first pole's start angle
 
     genome = "real"
 
@@ -73,6 +81,10 @@ class CartPoleTask:
                               ("rollout", ROLLOUTS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if not 0 <= self.robust_starts <= 100:
+            raise ValueError(f"robust_starts must be in [0, 100], got {self.robust_starts}")
+        if not 0 < self.robust_perturbation <= 1e-3:
+            raise ValueError(f"robust_perturbation must be in (0, 1e-3] rad, got {self.robust_perturbation}")
         if not 0 <= self.generalization_threshold <= N_STATES:
             raise ValueError(f"generalization_threshold must be in [0, 625], got {self.generalization_threshold}")
         standard = dict(mu_c=self.cart_friction, mu_p=self.pole_friction, substeps=self.substeps)
@@ -88,18 +100,19 @@ class CartPoleTask:
             (0,) + self.plant.angle_indices
         self.n_genes = BatchedMLP(len(self.inputs), self.hidden, 1).n_weights
         self.torch_dtype = getattr(torch, self.dtype)
-        self._champion_results = {}  # genome bytes -> champion_test's result
+        self._champion_results = {}  # genome bytes -> champion_test's, ("robust", bytes) -> the robust test's
 
     def full_weights(self, genomes):
         """(P, n_genes) genomes as weights of ``self.network``, which sees the whole state: the
         unobserved inputs get weight 0, so its outputs are those of the smaller network."""
         if len(self.inputs) == self.plant.n_state:
             return genomes
-        n_rows = len(self.inputs) * self.hidden
-        observed = genomes[:, :n_rows].view(len(genomes), len(self.inputs), self.hidden)
-        hidden = genomes.new_zeros(len(genomes), self.plant.n_state, self.hidden)
-        hidden[:, list(self.inputs)] = observed
-        return torch.cat((hidden.flatten(1), genomes[:, n_rows:]), 1)
+        width = self.hidden or 1  # the columns of the matrix the inputs feed (no hidden layer: the output's)
+        n_rows = len(self.inputs) * width
+        observed = genomes[:, :n_rows].view(len(genomes), len(self.inputs), width)
+        first = genomes.new_zeros(len(genomes), self.plant.n_state, width)
+        first[:, list(self.inputs)] = observed
+        return torch.cat((first.flatten(1), genomes[:, n_rows:]), 1)
 
     def initial_state(self, size):
         state = torch.zeros(size, self.plant.n_state, dtype=self.torch_dtype)
@@ -125,12 +138,36 @@ class CartPoleTask:
 
     def solved(self, genome, best_fitness):
         """The paper's test: the best balances ``max_steps``. With the damping fitness, the
-        literature's: the generation's champion ``genome`` passes `champion_test`."""
+        literature's: the generation's champion ``genome`` passes `champion_test`. With
+        ``robust_starts``, the champion must also pass `passes_robust_test`."""
         if self.fitness_kind == "steps":
-            return best_fitness >= self.max_steps
-        result = self.champion_test(genome)
-        return result["champion_steps"] >= self.max_steps and \
-            result.get("champion_generalization", 0) >= self.generalization_threshold
+            passed = best_fitness >= self.max_steps
+        else:
+            result = self.champion_test(genome)
+            passed = result["champion_steps"] >= self.max_steps and \
+                result.get("champion_generalization", 0) >= self.generalization_threshold
+        return passed and self.passes_robust_test(genome)
+
+    def robust_offsets(self):
+        """The moves of the first pole's start angle for the robust test: +-delta / m, +-2
+        delta / m, ..., up to +-delta (delta = ``robust_perturbation``, m = ceil(n / 2)),
+        ``robust_starts`` of them, never 0."""
+        n, half = self.robust_starts, -(-self.robust_starts // 2)
+        return [(-1) ** i * self.robust_perturbation * (i // 2 + 1) / half for i in range(n)]
+
+    def passes_robust_test(self, genome):
+        """Whether ``genome`` balances ``max_steps`` from every start of `robust_offsets` (True
+        when ``robust_starts`` is 0), in one batch; remembered by genome."""
+        if self.robust_starts == 0:
+            return True
+        key = ("robust", genome.detach().cpu().numpy().tobytes())
+        if key not in self._champion_results:
+            state0 = self.initial_state(self.robust_starts)
+            state0[:, 2] += torch.tensor(self.robust_offsets(), dtype=state0.dtype)
+            genomes = genome.unsqueeze(0).repeat(self.robust_starts, 1)
+            steps = self.balance(genomes, state0, self.max_steps)
+            self._champion_results[key] = bool((steps >= self.max_steps).all())
+        return self._champion_results[key]
 
     def champion_test(self, genome):
         """The literature's test of a damping-fitness champion: the steps it balances from the
