@@ -2,33 +2,59 @@
 
     neuroevo run RECIPE.toml [--seed N] [--out DIR] [--set section.key=value ...]
     neuroevo run RECIPE.toml --seeds 0-9 [--out DIR] [--one-at-a-time]   a seed study, its table
-    neuroevo run --resume DIR
+    neuroevo run --resume DIR [--set run.generations=N]
     torchrun --nproc_per_node=N -m neuroevo run ...   the same, spread over N processes
+
+Every bad input (an argument, a recipe, a run folder's checkpoint) is refused before any work
+with one line on stderr and exit status 2; a run in which every controller diverged ends with
+status 3 (its folder written, ``"diverged": true`` in summary.json).
 """
 import argparse
 import json
 import sys
+import tempfile
 import traceback
 from pathlib import Path
 
 from neuroevo import distributed
-from neuroevo.recipe import RecipeError
+from neuroevo.recipe import InputError
 from neuroevo.run import Run
-from neuroevo.study import format_table, parse_seeds, run_study
+from neuroevo.study import format_table, parse_seed, parse_seeds, run_study
+
+BAD_INPUT, DIVERGED = 2, 3  # exit statuses
+
+
+class UsageError(InputError):
+    """A command-line argument that cannot be used."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line, as every other error of the command."""
+
+    def error(self, message):
+        raise UsageError(f"{message} (see neuroevo run --help)")
+
+
+def _seed(text):
+    try:
+        return parse_seed(text)
+    except InputError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(prog="neuroevo", description="Gradient-free neuroevolution (MGA).")
+    parser = Parser(prog="neuroevo", description="Gradient-free neuroevolution (MGA).")
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run a recipe (or resume a run folder)")
-    run.add_argument("recipe", nargs="?", help="the recipe TOML file (not needed with --resume)")
-    run.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
+    run.add_argument("recipe", nargs="?", help="the recipe TOML file (not with --resume)")
+    run.add_argument("--seed", type=_seed, help="the run's seed (default 0)")
     run.add_argument("--seeds", help="a seed study instead: seeds like 0-9 or 0,2,5-7")
     run.add_argument("--out", help="run folder (default runs/<recipe name>-seed<N>, "
                                    "or runs/<recipe name>-seeds<A>-<B> for a study)")
     run.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     run.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                     help="override a recipe value, e.g. --set optimizer.pm0=0.7 (repeatable)")
+                     help="override a recipe value, e.g. --set optimizer.pm0=0.7 (repeatable); "
+                          "with --resume only run.generations and run.checkpoint_every")
     run.add_argument("--one-at-a-time", action="store_true",
                      help="a study's seeds one after another, not evaluated together in one batch")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -38,47 +64,103 @@ def build_parser():
     return parser
 
 
+def check_arguments(args):
+    """Refuse arguments that do not go together; fill in the default --out."""
+    if args.resume is not None:
+        extra = [flag for flag, given in (("RECIPE", args.recipe is not None), ("--seed", args.seed is not None),
+                                          ("--seeds", args.seeds is not None), ("--out", args.out is not None),
+                                          ("--one-at-a-time", args.one_at_a_time)) if given]
+        if extra:
+            raise UsageError(f"--resume DIR continues the run in DIR as it started; drop {', '.join(extra)}")
+        if args.resume == "":
+            raise UsageError("--resume needs the run folder's path")
+        return
+    if args.recipe is None:
+        raise UsageError("neuroevo run needs a RECIPE or --resume DIR")
+    if args.seeds is not None and args.seed is not None:
+        raise UsageError("give --seed N for one run or --seeds A-B for a study, not both")
+    if args.one_at_a_time and args.seeds is None:
+        raise UsageError("--one-at-a-time applies to a seed study (--seeds)")
+    if args.seeds is not None:
+        args.seeds = parse_seeds(args.seeds)
+        default = f"runs/{Path(args.recipe).stem}-seeds{args.seeds[0]}-{args.seeds[-1]}"
+    else:
+        args.seed = 0 if args.seed is None else args.seed
+        default = f"runs/{Path(args.recipe).stem}-seed{args.seed}"
+    args.out = default if args.out is None else args.out
+    check_out(args.out)
+
+
+def check_out(text):
+    """Refuse an --out folder that could not be made and written, before any work; nothing is
+    created here (a probe file in the nearest existing folder is removed at once)."""
+    if not text.strip():
+        raise UsageError("--out is empty; give the run folder's path")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out {path} is a file, not a folder; give a folder's path")
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"--out {path} lies under {existing}, a file; give a folder's path")
+    try:
+        tempfile.TemporaryFile(dir=existing).close()
+    except OSError as error:
+        raise UsageError(f"--out {path}: cannot write in {existing} ({error.strerror or error}); "
+                         "give a writable place") from None
+
+
+def refuse(error):
+    print(f"neuroevo: error: {' '.join(str(error).splitlines())}", file=sys.stderr)
+    return BAD_INPUT
+
+
 def main(argv=None):
-    parser = build_parser()
-    args, rest = parser.parse_known_args(argv)
-    if args.command == "bench":  # its options are the benchmark module's own
-        from neuroevo.benchmarks import rollouts
-        rollouts.main(rest)
-        return 0
-    if rest:
-        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    try:
+        args, rest = build_parser().parse_known_args(argv)
+        if args.command == "bench":  # its options are the benchmark module's own
+            from neuroevo.benchmarks import rollouts
+            rollouts.main(rest)
+            return 0
+        if rest:
+            raise UsageError(f"unrecognized arguments: {' '.join(rest)}")
+        check_arguments(args)
+    except InputError as error:
+        return refuse(error)
     with distributed.launched():  # under torchrun: the process group, for the whole command
         return _main(args)
 
 
 def _main(args):
     try:
-        if args.seeds and args.recipe and not args.resume:
-            seeds = parse_seeds(args.seeds)
-            out = args.out or f"runs/{Path(args.recipe).stem}-seeds{seeds[0]}-{seeds[-1]}"
-            table = run_study(args.recipe, seeds, out, args.set, progress=not args.quiet,
+        if args.seeds is not None:
+            table = run_study(args.recipe, args.seeds, args.out, args.set, progress=not args.quiet,
                               together=not args.one_at_a_time)
             if table is not None:  # under torchrun, rank 0 alone reports
-                print(format_table(table, f"{args.recipe}, {len(seeds)} seeds"))
-                print(f"study folder: {out}")
+                print(format_table(table, f"{args.recipe}, {len(args.seeds)} seeds"))
+                print(f"study folder: {args.out}")
             return 0
-        if args.resume:
+        if args.resume is not None:
             run = Run.resume(args.resume, args.set)
-        elif args.recipe:
-            out = args.out or f"runs/{Path(args.recipe).stem}-seed{args.seed}"
-            run = Run.start(args.recipe, out, args.seed, args.set)
         else:
-            raise RecipeError("neuroevo run needs a RECIPE or --resume DIR")
+            run = Run.start(args.recipe, args.out, args.seed, args.set)
         summary = run.run(progress=not args.quiet)
-    except RecipeError as error:
-        print(f"neuroevo: error: {error}", file=sys.stderr)
-        return 2
+    except InputError as error:
+        return refuse(error)
     except distributed.RankFailure as error:
         if error.__cause__ is not None:  # the rank that failed: its traceback
             traceback.print_exception(error.__cause__)
         print(f"neuroevo: error: {error}", file=sys.stderr)
         return 1
-    if summary is not None:  # under torchrun, rank 0 alone reports
-        print(json.dumps(summary, indent=2))
-        print(f"run folder: {run.folder}")
+    if summary is None:  # under torchrun, rank 0 alone reports
+        return 0
+    print(json.dumps(summary, indent=2))
+    print(f"run folder: {run.folder}")
+    if summary["diverged"]:
+        print(f"neuroevo: error: every controller diverged: the best fitness stayed "
+              f"{summary['best_fitness']} over {summary['generations']} generations "
+              f"(non-finite figures: {summary['non_finite'] or 'none'}); check the task's settings "
+              f"(see {run.folder / 'summary.json'})", file=sys.stderr)
+        return DIVERGED
     return 0

@@ -4,6 +4,7 @@ A population is a tensor whose leading dimension is the population size P: float
 real genomes (the paper's neural-network weights, section 3), ``torch.bool`` tensors are binary
 genomes (the paper's 37-bit strings of section 4.1).
 """
+import math
 from dataclasses import dataclass
 
 import torch
@@ -27,7 +28,7 @@ def check_bounds(bounds):
         lo, hi = (float(b) for b in bounds)
     except (TypeError, ValueError):
         raise ValueError(f"bounds must be a pair (lo, hi) of numbers, got {bounds!r}") from None
-    if not (torch.isfinite(torch.tensor([lo, hi])).all() and lo < hi):
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):  # float64 bounds may exceed float32's range
         raise ValueError(f"bounds must be finite with lo < hi, got {bounds!r}")
     return lo, hi
 
@@ -104,6 +105,6 @@ def population_diversity(population):
     ``p`` (1 for an even split, 0 once every string agrees on that bit)."""
     flat = population.reshape(population.shape[0], -1)
     if flat.is_floating_point():
-        return float(flat.std(0).mean())
+        return float(flat.double().std(0).mean())  # float32 squares of big genes overflow
     p = flat.double().mean(0)
     return float((4 * p * (1 - p)).mean())

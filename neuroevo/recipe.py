@@ -4,12 +4,20 @@ A recipe has four tables::
 
     [task]        name = "cart_pole" | "arm" | "system_identification", then the task's settings
     [population]  size, and init_range for real genomes
-    [optimizer]   name = "sga" | "mga" | "asaga", then that optimizer's keyword arguments
+    [optimizer]   name = "sga" | "mga" | "asaga" | ..., then that optimizer's keyword arguments
     [run]         generations, checkpoint_every, stop_on_success
 
-Unknown keys, wrong types and out-of-range values raise ``RecipeError`` naming the key. A
-task's settings are the fields of its dataclass (``neuroevo.tasks``); an optimizer's are the
-keyword arguments of its constructor, checked by constructing it.
+Every value is checked before any folder is made, each kind of check written once:
+
+- a settings dataclass (a task's, ``PopulationSettings``, ``RunSettings``) declares each field's
+  allowed values with ``setting(...)``, and its ``__post_init__`` calls ``check_settings``: the
+  type from the annotation (a boolean is not a number), the range or the choices, then the
+  checks that relate fields (the start angle inside the failure angle);
+- ``check_finite``: every number of every table is finite (TOML has ``nan`` and ``inf``);
+- an optimizer checks its own keyword arguments when the run layer builds it.
+
+Any failure is a ``RecipeError`` whose message starts with the recipe key, as the user wrote it
+(``task.angle_limit_deg must be ...``).
 """
 import dataclasses
 import difflib
@@ -19,36 +27,130 @@ import tomllib
 from pathlib import Path
 
 SECTIONS = ("task", "population", "optimizer", "run")
+MAX_POPULATION = 1_000_000
+MAX_GENERATIONS = 10**9
+# The tasks' sizes: a rollout of more steps, or a wider network, is a typo, not an experiment.
+MAX_STEPS = 10**8
+MAX_HIDDEN = 4096
+DTYPES = ("float32", "float64")
 
 
-class RecipeError(ValueError):
+class InputError(ValueError):
+    """Bad input from the user (a recipe, a command-line argument, a run folder's files): the
+    command line prints it as one line and exits with status 2."""
+
+
+class RecipeError(InputError):
     """A recipe that cannot be run, with the offending key in the message."""
+
+
+class SettingError(ValueError):
+    """One setting's bad value; ``key`` is the field's name, which the message starts with."""
+
+    def __init__(self, key, problem):
+        super().__init__(f"{key} {problem}")
+        self.key = key
+
+
+@dataclasses.dataclass(frozen=True)
+class Allowed:
+    """The values a setting accepts besides its type: an interval for numbers (every number
+    must be finite), ``choices`` for anything, ``length`` for lists, ``optional`` for None."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+    choices: tuple = None
+    length: int = None
+    optional: bool = False
+
+    def describe(self, kind):
+        noun = "an integer" if kind is int else "a finite number"
+        if (self.lo, self.hi) == (-math.inf, math.inf):
+            return noun
+        interval = f"{'(' if self.lo_open else '['}{_text(self.lo)}, {_text(self.hi)}{')' if self.hi_open else ']'}"
+        return f"{noun} in {interval}" + (f" ({self.unit})" if self.unit else "")
+
+    def contains(self, value):
+        above_lo = value > self.lo if self.lo_open else value >= self.lo
+        below_hi = value < self.hi if self.hi_open else value <= self.hi
+        return (isinstance(value, int) or math.isfinite(value)) and above_lo and below_hi
+
+
+def _text(bound):
+    """A bound as the user would write it: 1000000000, not 1e+09; 0.5 as 0.5."""
+    return str(int(bound)) if math.isfinite(bound) and float(bound).is_integer() else f"{bound:g}"
+
+
+def setting(default, lo=-math.inf, hi=math.inf, **allowed):
+    """A settings-dataclass field: its default and what ``check_settings`` allows (``Allowed``)."""
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default),
+                                 metadata={"allowed": Allowed(lo, hi, **allowed)})
+    return dataclasses.field(default=default, metadata={"allowed": Allowed(lo, hi, **allowed)})
+
+
+TYPE_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string",
+              list: "a list of numbers"}
+
+
+def _checked_scalar(key, value, kind, allowed):
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)  # TOML's 10 where 10.0 is meant
+    if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind):
+        raise SettingError(key, f"must be {TYPE_NAMES[kind]}, got {value!r}")
+    if allowed.choices is not None and value not in allowed.choices:
+        raise SettingError(key, f"must be one of {', '.join(map(repr, allowed.choices))}, got {value!r}")
+    if kind in (int, float) and not allowed.contains(value):
+        raise SettingError(key, f"must be {allowed.describe(kind)}, got {value!r}")
+    return value
+
+
+def _checked_value(key, value, kind, allowed):
+    if value is None and allowed.optional:
+        return None
+    if kind is not list:
+        return _checked_scalar(key, value, kind, allowed)
+    if not isinstance(value, (list, tuple)) or allowed.length not in (None, len(value)):
+        count = "" if allowed.length is None else f"{allowed.length} "
+        raise SettingError(key, f"must be a list of {count}numbers, got {value!r}")
+    return [_checked_scalar(key, item, float, allowed) for item in value]
+
+
+def check_settings(settings):
+    """Check (and normalize: ints to floats where a float is meant) every field of a settings
+    dataclass against its annotation and its ``setting`` metadata; ``SettingError`` names it."""
+    for field in dataclasses.fields(settings):
+        allowed = field.metadata.get("allowed", Allowed())
+        value = _checked_value(field.name, getattr(settings, field.name), field.type, allowed)
+        object.__setattr__(settings, field.name, value)  # the dataclasses may be frozen
 
 
 @dataclasses.dataclass(frozen=True)
 class PopulationSettings:
-    size: int = 100
-    init_range: list = None  # [lo, hi] for real genomes; binary genomes are fair coin flips
+    size: int = setting(100, 2, MAX_POPULATION)
+    # [lo, hi] for real genomes (binary genomes are fair coin flips); the run layer checks it
+    # against the task's dtype and the optimizer's bounds
+    init_range: list = setting(None, length=2, optional=True)
 
     def __post_init__(self):
-        if self.size < 2:
-            raise RecipeError(f"population.size must be at least 2, got {self.size}")
-        if self.init_range is not None and not (
-                len(self.init_range) == 2 and all(map(math.isfinite, self.init_range))
-                and self.init_range[0] < self.init_range[1]):
-            raise RecipeError(f"population.init_range must be [lo, hi] with lo < hi, got {self.init_range}")
+        check_settings(self)
+        if self.init_range is not None and not self.init_range[0] < self.init_range[1]:
+            raise SettingError("init_range", f"must be [lo, hi] with lo < hi, got {self.init_range}")
 
 
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
-    generations: int = 100
-    checkpoint_every: int = 10  # generations between checkpoints (one is always written at the end)
-    stop_on_success: bool = True  # stop at the first generation whose best meets the task's success test
+    generations: int = setting(100, 1, MAX_GENERATIONS)
+    # generations between checkpoints (one is always written at the end)
+    checkpoint_every: int = setting(10, 1, MAX_GENERATIONS)
+    # stop at the first generation whose best meets the task's success test
+    stop_on_success: bool = setting(True)
 
     def __post_init__(self):
-        for name in ("generations", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise RecipeError(f"run.{name} must be at least 1, got {getattr(self, name)}")
+        check_settings(self)
 
 
 def _suggest(key, known):
@@ -56,41 +158,59 @@ def _suggest(key, known):
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _check_type(where, value, expected):
-    if expected is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if expected is int and isinstance(value, bool) or not isinstance(value, expected):
-        raise RecipeError(f"{where} must be of type {expected.__name__}, got {value!r}")
-    return value
-
-
 def build_settings(cls, table, section):
-    """An instance of the dataclass ``cls`` from a recipe table, every key checked."""
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    """An instance of the settings dataclass ``cls`` from a recipe table, every key checked."""
+    fields = [f.name for f in dataclasses.fields(cls)]
     for key in table:
         if key not in fields:
             raise RecipeError(f"unknown key {section}.{key}{_suggest(key, fields)}; "
                               f"known keys: {', '.join(fields)}")
-    values = {}
-    for key, value in table.items():
-        expected = fields[key].type
-        values[key] = _check_type(f"{section}.{key}", value, expected)
     try:
-        return cls(**values)
-    except RecipeError:
-        raise
-    except (ValueError, TypeError) as error:
-        raise RecipeError(f"[{section}]: {error}") from None
+        return cls(**table)
+    except SettingError as error:
+        raise RecipeError(f"{section}.{error}") from None
 
 
-def check_optimizer_keys(optimizer_cls, table):
-    """Refuse keys that are not keyword arguments of the optimizer's constructor."""
-    known = [name for name, p in inspect.signature(optimizer_cls).parameters.items()
-             if p.kind is p.KEYWORD_ONLY and name != "generator"]
-    for key in table:
-        if key not in known:
-            raise RecipeError(f"unknown key optimizer.{key}{_suggest(key, known)}; "
-                              f"{optimizer_cls.__name__} takes: {', '.join(known)}")
+def numbers_in(value):
+    """The numbers in a recipe value (itself, or a list's items, nested)."""
+    if isinstance(value, (list, tuple)):
+        for item in value:
+            yield from numbers_in(item)
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        yield value
+
+
+def check_finite(recipe):
+    """Refuse a NaN or infinite number anywhere in the recipe, naming its key."""
+    for section, table in recipe.items():
+        for key, value in table.items():
+            if not all(math.isfinite(v) for v in numbers_in(value) if isinstance(v, float)):
+                raise RecipeError(f"{section}.{key} must hold finite numbers, got {value!r}")
+
+
+def optimizer_parameters(optimizer_cls):
+    """``{name: default}`` of the optimizer's keyword arguments that a recipe may set."""
+    return {name: p.default for name, p in inspect.signature(optimizer_cls).parameters.items()
+            if p.kind is p.KEYWORD_ONLY and name != "generator"}
+
+
+def check_optimizer_table(optimizer_cls, table):
+    """Refuse keys that are not keyword arguments of the optimizer's constructor, and booleans
+    where its default is not one (Python would take them as the numbers 0 and 1); the
+    constructor checks the rest."""
+    defaults = optimizer_parameters(optimizer_cls)
+    for key, value in table.items():
+        if key not in defaults:
+            raise RecipeError(f"unknown key optimizer.{key}{_suggest(key, defaults)}; "
+                              f"{optimizer_cls.__name__} takes: {', '.join(defaults)}")
+        if not isinstance(defaults[key], bool) and _holds_boolean(value):
+            raise RecipeError(f"optimizer.{key} takes no true/false value, got {_toml_value(value)}")
+
+
+def _holds_boolean(value):
+    if isinstance(value, (list, tuple)):
+        return any(map(_holds_boolean, value))
+    return isinstance(value, bool)
 
 
 def parse_override(text):
@@ -98,8 +218,9 @@ def parse_override(text):
     (a bare word that is not valid TOML is taken as a string)."""
     target, sep, raw = text.partition("=")
     section, dot, key = target.strip().partition(".")
-    if not sep or not dot or section not in SECTIONS or not key:
-        raise RecipeError(f"--set takes section.key=value with a section of {SECTIONS}, got {text!r}")
+    if not sep or not dot or section not in SECTIONS or not key.strip():
+        raise RecipeError(f"--set takes section.key=value with a section of {', '.join(SECTIONS)}, "
+                          f"got {text!r}")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -107,19 +228,33 @@ def parse_override(text):
     return section, key.strip(), value
 
 
+def _read_text(path):
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RecipeError(f"no recipe at {path}") from None
+    except IsADirectoryError:
+        raise RecipeError(f"the recipe {path} is a directory; give a recipe's .toml file") from None
+    except UnicodeDecodeError:
+        raise RecipeError(f"the recipe {path} is not UTF-8 text; a recipe is a TOML file") from None
+    except OSError as error:
+        raise RecipeError(f"cannot read the recipe {path}: {error.strerror}") from None
+
+
 def load_recipe(path, overrides=()):
     """The recipe at ``path`` as a dict of its four tables, with ``--set`` overrides applied."""
     path = Path(path)
     try:
-        recipe = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RecipeError(f"no recipe at {path}") from None
+        recipe = tomllib.loads(_read_text(path))
     except tomllib.TOMLDecodeError as error:
         raise RecipeError(f"{path} is not valid TOML: {error}") from None
-    for section in recipe:
+    for section, table in recipe.items():
         if section not in SECTIONS:
             raise RecipeError(f"unknown table [{section}]{_suggest(section, SECTIONS)}; "
                               f"a recipe has {', '.join(SECTIONS)}")
+        if not isinstance(table, dict):
+            raise RecipeError(f"{section} must be a table ([{section}] and its keys), "
+                              f"got {section} = {_toml_value(table)}")
     recipe = {section: dict(recipe.get(section, {})) for section in SECTIONS}
     for text in overrides:
         section, key, value = parse_override(text)
@@ -127,6 +262,7 @@ def load_recipe(path, overrides=()):
     for section in ("task", "optimizer"):
         if "name" not in recipe[section]:
             raise RecipeError(f"{section}.name is required")
+    check_finite(recipe)
     return recipe
 
 
@@ -135,6 +271,8 @@ def _toml_value(value):
         return "true" if value else "false"
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + "}"
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     return repr(value)

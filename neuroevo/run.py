@@ -14,9 +14,8 @@ task's fitness is a deterministic function of the population, so a resumed run e
 exactly the state of an uninterrupted one.
 """
 import dataclasses
-import inspect
 import json
-import os
+import math
 import time
 from pathlib import Path
 
@@ -24,12 +23,14 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from neuroevo import checkpoint as checkpoints
 from neuroevo import distributed
 from neuroevo.analysis.plots import fitness_curve
-from neuroevo.genomes import binary_population, population_diversity, real_population
+from neuroevo.genomes import binary_population, check_bounds, population_diversity, real_population
 from neuroevo.optim import OPTIMIZERS
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
-                             check_optimizer_keys, dump_recipe, load_recipe)
+                             check_optimizer_table, dump_recipe, load_recipe, numbers_in,
+                             optimizer_parameters, parse_override)
 from neuroevo.tasks import TASKS
 
 
@@ -47,9 +48,37 @@ class Setup:
 
 def _named(registry, table, section):
     name = table.get("name")
-    if name not in registry:
+    if not isinstance(name, str) or name not in registry:
         raise RecipeError(f"{section}.name must be one of {sorted(registry)}, got {name!r}")
     return registry[name]
+
+
+# Headroom between the genes' largest magnitude and the dtype's: a network's weighted sums of
+# thousands of genes times inputs must stay finite.
+GENE_HEADROOM = 1e6
+GENE_SCALE_KEYS = ("bounds", "init_range", "mutation_scale", "sigma0")  # optimizer keys in gene units
+
+
+def _check_gene_scale(task, population, kwargs):
+    """Real genomes: every gene-valued setting within what the task's dtype holds with
+    ``GENE_HEADROOM`` to spare, and the initial range inside the optimizer's bounds (checked
+    here, before a population is drawn from them)."""
+    limit = torch.finfo(task.torch_dtype).max / GENE_HEADROOM
+    settings = {"population.init_range": population.init_range,
+                **{f"optimizer.{key}": kwargs.get(key) for key in GENE_SCALE_KEYS}}
+    for key, value in settings.items():
+        if any(abs(number) > limit for number in numbers_in(value)):
+            raise RecipeError(f"{key} must stay within +-{limit:.3g} for task.dtype = "
+                              f"{task.dtype!r} genes, got {value!r}")
+    bounds, init_range = kwargs.get("bounds"), population.init_range
+    if bounds is not None:
+        try:
+            bounds = check_bounds(bounds)
+        except ValueError as error:
+            raise RecipeError(f"optimizer.{error}") from None
+    if bounds is not None and init_range is not None and not (
+            bounds[0] <= init_range[0] and init_range[1] <= bounds[1]):
+        raise RecipeError(f"population.init_range {init_range} must lie inside optimizer.bounds {bounds}")
 
 
 def resolve(recipe):
@@ -60,9 +89,8 @@ def resolve(recipe):
     run = build_settings(RunSettings, recipe["run"], "run")
     optimizer_cls = _named(OPTIMIZERS, recipe["optimizer"], "optimizer")
     kwargs = {k: v for k, v in recipe["optimizer"].items() if k != "name"}
-    check_optimizer_keys(optimizer_cls, kwargs)
-    defaults = {name: p.default for name, p in inspect.signature(optimizer_cls).parameters.items()
-                if p.kind is p.KEYWORD_ONLY and name != "generator"}
+    check_optimizer_table(optimizer_cls, kwargs)
+    defaults = optimizer_parameters(optimizer_cls)
     kwargs = {**defaults, **kwargs}
     if "init_range" in defaults and kwargs["init_range"] is None:  # random search, CMA-ES
         kwargs["init_range"] = population.init_range  # start from the initial distribution
@@ -79,10 +107,10 @@ def resolve(recipe):
     }
     resolved["population"] = {k: v for k, v in resolved["population"].items() if v is not None}
     setup = Setup(resolved, task, population, run, optimizer_cls, kwargs)
-    try:  # building the optimizer on a throwaway population checks every hyperparameter
-        make_optimizer(setup, initial_population(setup, torch.Generator().manual_seed(0)))
-    except ValueError as error:
-        raise RecipeError(f"[optimizer]: {error}") from None
+    if task.genome == "real":
+        _check_gene_scale(task, population, kwargs)
+    # building the optimizer on a throwaway population checks every hyperparameter
+    make_optimizer(setup, initial_population(setup, torch.Generator().manual_seed(0)))
     return setup
 
 
@@ -94,17 +122,37 @@ def initial_population(setup, generator):
     return real_population(size, task.n_genes, bounds, generator=generator, dtype=task.torch_dtype)
 
 
+def population_layout(setup):
+    """The ``(shape, dtype)`` of the run's population, as ``initial_population`` makes it."""
+    dtype = torch.bool if setup.task.genome == "binary" else setup.task.torch_dtype
+    return (setup.population.size, setup.task.n_genes), dtype
+
+
+def _optimizer_message(error, kwargs):
+    """The optimizer's message with the recipe key it names: ``optimizer.pm0 must be ...``."""
+    text = " ".join(str(error).split())
+    return f"optimizer.{text}" if text.split(" ", 1)[0] in kwargs else f"optimizer: {text}"
+
+
 def make_optimizer(setup, population, generator=None):
     try:
         return setup.optimizer_cls(population, generator=generator, **setup.optimizer_kwargs)
     except (ValueError, TypeError) as error:
-        raise RecipeError(f"[optimizer]: {error}") from None
+        raise RecipeError(_optimizer_message(error, setup.optimizer_kwargs)) from None
 
 
-def _save_atomically(obj, path):
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+def strict_json_values(summary):
+    """``summary`` with every non-finite number replaced by None, and the keys replaced."""
+    clean, replaced = {}, []
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            value, inner = strict_json_values(value)
+            replaced += [f"{key}.{name}" for name in inner]
+        elif isinstance(value, float) and not math.isfinite(value):
+            value = None
+            replaced.append(key)
+        clean[key] = value
+    return clean, replaced
 
 
 class Run:
@@ -126,17 +174,27 @@ class Run:
         self.wall_time = 0.0  # seconds spent in generations, over every resumed part
         if checkpoint is not None:
             self.population.copy_(checkpoint["population"])
-            self.optimizer.load_state_dict(checkpoint["optimizer"])
+            checkpoints.load_optimizer_state(self.optimizer, checkpoint["optimizer"], self.checkpoint_path)
             self.history, self.evaluations = checkpoint["history"], checkpoint["evaluations"]
             self.best, self.success_generation = checkpoint["best"], checkpoint["success_generation"]
-            self.wall_time = checkpoint["wall_time"]
+            self.wall_time = float(checkpoint["wall_time"])
+
+    @property
+    def checkpoint_path(self):
+        return self.folder / "checkpoint.pt"
 
     @classmethod
     def start(cls, recipe_path, folder, seed=0, overrides=(), shard=True):
+        """A new run of the recipe at ``recipe_path`` (with ``--set`` ``overrides``) in ``folder``."""
+        return cls.start_as(resolve(load_recipe(recipe_path, overrides)), folder, seed, shard)
+
+    @classmethod
+    def start_as(cls, setup, folder, seed=0, shard=True):
+        """A new run of a resolved recipe in ``folder``, made only once everything is checked."""
         folder = Path(folder)
         if (folder / "checkpoint.pt").exists():
             raise RecipeError(f"{folder} already holds a run: pass --resume {folder}, or another --out")
-        run = cls(resolve(load_recipe(recipe_path, overrides)), folder, seed, shard=shard)
+        run = cls(setup, folder, seed, shard=shard)
         if run.writes:
             folder.mkdir(parents=True, exist_ok=True)
             (folder / "recipe.toml").write_text(dump_recipe(run.setup.recipe))
@@ -144,12 +202,30 @@ class Run:
 
     @classmethod
     def resume(cls, folder, overrides=(), shard=True):
+        """The run in ``folder`` continued from its checkpoint. Its recipe is the folder's
+        recipe.toml, which must be the one the run started with (the checkpoint's
+        fingerprint); ``overrides`` may change only ``checkpoint.RESUMABLE`` keys."""
         folder = Path(folder)
         if not (folder / "checkpoint.pt").exists():
             raise RecipeError(f"nothing to resume: no checkpoint.pt in {folder}")
-        setup = resolve(load_recipe(folder / "recipe.toml", overrides))
-        checkpoint = torch.load(folder / "checkpoint.pt", weights_only=True)
-        return cls(setup, folder, checkpoint["seed"], checkpoint, shard)
+        for text in overrides:
+            section, key, _ = parse_override(text)
+            if f"{section}.{key}" not in checkpoints.RESUMABLE:
+                raise RecipeError(f"--set {section}.{key}: a resumed run keeps its recipe except "
+                                  f"{', '.join(checkpoints.RESUMABLE)}; start a new run with another --out")
+        return cls.resume_as(resolve(load_recipe(folder / "recipe.toml", overrides)), folder, shard)
+
+    @classmethod
+    def resume_as(cls, setup, folder, shard=True):
+        """The run in ``folder`` continued with the resolved recipe ``setup``, which must
+        differ from the run's own in ``checkpoint.RESUMABLE`` keys at most (a seed study's)."""
+        folder = Path(folder)
+        shape, dtype = population_layout(setup)
+        checkpoint = checkpoints.load(folder / "checkpoint.pt", setup.recipe, shape, dtype)
+        run = cls(setup, folder, checkpoint["seed"], checkpoint, shard)
+        if run.writes:  # the budget it now has, for the next resume
+            (folder / "recipe.toml").write_text(dump_recipe(setup.recipe))
+        return run
 
     def evaluate(self, fitness=None):
         """The population's fitness: the task's, or ``fitness`` computed for it elsewhere (a
@@ -226,16 +302,23 @@ class Run:
     def checkpoint(self):
         if not self.writes:
             return
-        _save_atomically({
+        checkpoints.save({
             "population": self.population, "optimizer": self.optimizer.state_dict(),
             "history": self.history, "evaluations": self.evaluations, "best": self.best,
             "success_generation": self.success_generation, "seed": self.seed,
-            "wall_time": self.wall_time,
-        }, self.folder / "checkpoint.pt")
+            "wall_time": self.wall_time, "recipe": self.setup.recipe,
+            "fingerprint": checkpoints.fingerprint(self.setup.recipe),
+        }, self.checkpoint_path)
+
+    @property
+    def diverged(self):
+        """Whether every controller of every generation failed: the run's best fitness is 0,
+        the score each task gives a controller that fails at once or diverges."""
+        return self.best["fitness"] == 0
 
     def finish(self, writer):
         task, genome = self.setup.task, self.best["genome"]
-        _save_atomically({**self.best, "recipe": self.setup.recipe}, self.folder / "best.pt")
+        checkpoints.save({**self.best, "recipe": self.setup.recipe}, self.folder / "best.pt")
         figures = {"fitness": fitness_curve(self.history), **task.figures(genome, self.history)}
         (self.folder / "figures").mkdir(exist_ok=True)
         for name, figure in figures.items():
@@ -249,5 +332,8 @@ class Run:
         }
         if hasattr(task, "solved"):
             summary["success_generation"] = self.success_generation
-        (self.folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        # strict JSON: a non-finite figure (a diverged controller's) is null, its key listed
+        summary, non_finite = strict_json_values(summary)
+        summary["non_finite"], summary["diverged"] = non_finite, self.diverged or bool(non_finite)
+        (self.folder / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
         return summary

@@ -29,24 +29,43 @@ import torch
 from tqdm import tqdm
 
 from neuroevo import distributed
-from neuroevo.recipe import RecipeError
-from neuroevo.run import Run
+from neuroevo.recipe import RecipeError, load_recipe
+from neuroevo.run import Run, resolve
 
 NOT_MERITS = ("seed",)
 
 
-def parse_seeds(text):
-    """``"0-9"``, ``"3"`` or ``"0,2,5-7"`` to a sorted list of distinct seeds."""
-    seeds = set()
+MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes 64 bits; a study folder's name, any
+MAX_SEEDS = 10_000  # seeds in one study
+
+
+def parse_seed(text):
+    """One seed: an integer in [0, MAX_SEED]."""
     try:
-        for part in text.split(","):
-            first, dash, last = part.partition("-")
-            seeds.update(range(int(first), int(last if dash else first) + 1))
+        seed = int(text)
     except ValueError:
-        raise RecipeError(f"--seeds takes a list like 0-9 or 0,2,5-7, got {text!r}") from None
-    if not seeds:
-        raise RecipeError(f"--seeds {text!r} names no seed")
-    return sorted(seeds)
+        seed = None
+    if seed is None or not 0 <= seed <= MAX_SEED:
+        raise RecipeError(f"a seed is an integer in [0, 2**63 - 1], got {text!r}")
+    return seed
+
+
+def parse_seeds(text):
+    """``"0-9"``, ``"3"`` or ``"0,2,5-7"`` to a sorted list of distinct seeds, at most
+    ``MAX_SEEDS`` (counted before any list is built)."""
+    ranges = []
+    for part in text.split(","):
+        first, dash, last = part.partition("-")
+        try:
+            lo, hi = parse_seed(first), parse_seed(last if dash else first)
+        except RecipeError as error:
+            raise RecipeError(f"--seeds takes seeds like 0-9 or 0,2,5-7: {error}") from None
+        if lo > hi:
+            raise RecipeError(f"--seeds range {part!r} ends before it starts")
+        ranges.append((lo, hi))
+    if sum(hi - lo + 1 for lo, hi in ranges) > MAX_SEEDS:
+        raise RecipeError(f"--seeds {text!r} names more than {MAX_SEEDS} seeds; split the study")
+    return sorted(set().union(*(range(lo, hi + 1) for lo, hi in ranges)))
 
 
 def _flatten(summary, prefix=""):
@@ -112,17 +131,27 @@ def run_together(runs, progress=True):
     return [run.close() for run in runs]
 
 
+def _finished_summary(path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        raise RecipeError(f"{path} is not a readable summary; delete it to run that seed again") from None
+
+
 def _run_seeds(recipe_path, seeds, folder, overrides, progress, together):
-    """Run (or finish) each of ``seeds`` in this process; ``{seed: summary}``."""
-    finished, pending = {}, []
+    """Run (or finish) each of ``seeds`` in this process; ``{seed: summary}``. Every seed is
+    checked (the recipe, the checkpoints to resume) before any new seed's folder is made."""
+    recipe = load_recipe(recipe_path, overrides)
+    finished, resumed, new = {}, [], []
     for seed in seeds:
         run_folder = folder / f"seed-{seed}"
         if (run_folder / "summary.json").exists():
-            finished[seed] = json.loads((run_folder / "summary.json").read_text())
-        elif (run_folder / "checkpoint.pt").exists():
-            pending.append(Run.resume(run_folder, shard=False))
+            finished[seed] = _finished_summary(run_folder / "summary.json")
+        elif (run_folder / "checkpoint.pt").exists():  # the study's recipe, budget aside
+            resumed.append(Run.resume_as(resolve(recipe), run_folder, shard=False))
         else:
-            pending.append(Run.start(recipe_path, run_folder, seed, overrides, shard=False))
+            new.append((seed, run_folder, resolve(recipe)))
+    pending = resumed + [Run.start_as(setup, run_folder, seed, shard=False) for seed, run_folder, setup in new]
     if pending and together and pending[0].setup.optimizer_cls.accepts_fitness_values:
         summaries = run_together(pending, progress)
     else:

@@ -234,7 +234,7 @@ def test_bad_hyperparameters_raise_a_value_error_naming_them(settings, name):
 
 
 def test_bad_settings_fail_before_any_work(tmp_path):
-    with pytest.raises(RecipeError, match=r"\[optimizer\]: lr must be in"):
+    with pytest.raises(RecipeError, match=r"^optimizer.lr must be in"):
         Run.start(RECIPES / "arm1_bp.toml", tmp_path / "run", overrides=["optimizer.lr=-0.1"])
     for setting, name in (("encoder_resolution=-1e-3", "encoder_resolution"),
                           ("model_mass_factor=0.0", "model_mass_factor")):

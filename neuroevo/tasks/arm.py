@@ -1,6 +1,6 @@
 """Robot-arm tracking, the paper's section 4.3: one link (eq. 16) or two (DESIGN.md)."""
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 
@@ -8,8 +8,10 @@ from neuroevo.rollouts import engine
 from neuroevo.rollouts.engine import ROLLOUTS
 from neuroevo.controllers import BatchedMLP
 from neuroevo.analysis.plots import panels
+from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
 from neuroevo.rollouts.eager import quintic_path, tracking_error
 from plants import OneLinkArm, TwoLinkArm
+from plants._base import INTEGRATORS
 
 
 @dataclass
@@ -40,33 +42,28 @@ class ArmTask:
       method thus trains on the model; MGA, which uses values only, trains on the true plant.
     """
 
-    links: int = 1
-    hidden: int = 4
-    torque_scale: list = field(default_factory=lambda: [100.0])  # N m per joint
-    duration: float = 1.0
-    dt: float = 0.001
-    integrator: str = "euler"
-    dtype: str = "float32"
-    black_box: bool = False
-    encoder_resolution: float = 0.0  # rad; 0 reads exact angles and rates
-    model_mass_factor: float = 1.0  # nominal model's link masses / the true plant's
-    rollout: str = "eager"  # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
+    links: int = setting(1, choices=(1, 2))
+    hidden: int = setting(4, 1, MAX_HIDDEN)
+    torque_scale: list = setting([100.0], 0, 1e6, lo_open=True, unit="N m")  # per joint
+    duration: float = setting(1.0, 0, 1, lo_open=True, unit="s")  # eq. (19)'s path spans [0, 1] s
+    dt: float = setting(0.001, 0, 1, lo_open=True, unit="s")
+    integrator: str = setting("euler", choices=tuple(INTEGRATORS))
+    dtype: str = setting("float32", choices=DTYPES)
+    black_box: bool = setting(False)
+    encoder_resolution: float = setting(0.0, 0, 1, unit="rad")  # 0 reads exact angles and rates
+    model_mass_factor: float = setting(1.0, 0, 1000, lo_open=True)  # nominal model's link masses / the true plant's
+    # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
+    rollout: str = setting("eager", choices=ROLLOUTS)
 
     genome = "real"
 
     def __post_init__(self):
-        if self.links not in (1, 2):
-            raise ValueError(f"links must be 1 or 2, got {self.links}")
-        if len(self.torque_scale) != self.links or not all(s > 0 for s in self.torque_scale):
-            raise ValueError(f"torque_scale needs {self.links} positive values (N m), got {self.torque_scale}")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
-        if self.rollout not in ROLLOUTS:
-            raise ValueError(f"rollout must be one of {ROLLOUTS}, got {self.rollout!r}")
-        if not (math.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
-            raise ValueError(f"encoder_resolution must be a finite number >= 0 (rad), got {self.encoder_resolution}")
-        if not (math.isfinite(self.model_mass_factor) and self.model_mass_factor > 0):
-            raise ValueError(f"model_mass_factor must be a finite number > 0, got {self.model_mass_factor}")
+        check_settings(self)
+        if len(self.torque_scale) != self.links:
+            raise SettingError("torque_scale", f"needs one value a joint ({self.links}), got {self.torque_scale}")
+        if not 1 <= round(self.duration / self.dt) <= MAX_STEPS:
+            raise SettingError("dt", f"must make duration / dt between 1 and {MAX_STEPS} steps, "
+                               f"got {self.duration:g} s / {self.dt:g} s")
         plant_cls = OneLinkArm if self.links == 1 else TwoLinkArm
         self.plant = plant_cls(dt=self.dt, integrator=self.integrator)
         self.model = self._nominal_model(plant_cls)

@@ -10,8 +10,10 @@ from neuroevo.rollouts.engine import ROLLOUTS
 from neuroevo.controllers import BatchedMLP
 from neuroevo.tasks.generalization import N_STATES, generalization_score
 from neuroevo.analysis.plots import panels
+from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
 from neuroevo.rollouts.eager import balance_steps, simulate
 from plants import DoublePole, SinglePole
+from plants._base import INTEGRATORS
 
 
 @dataclass
@@ -40,44 +42,42 @@ class CartPoleTask:
     just before `solved`).
     """
 
-    poles: int = 1
-    max_steps: int = 100_000
-    initial_angle: float = 0.1  # rad, of the first pole: 0.1 rad single, 2.5 degrees double
-    angle_limit_deg: float = 15.0
-    track_limit: float = 2.4
-    hidden: int = 10
-    force_scale: float = 10.0
-    dt: float = 0.01
-    integrator: str = "euler"
-    dtype: str = "float32"
-    figure_steps: int = 1000  # length of the plotted trajectory of the best controller
-    rollout: str = "eager"  # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
-    cart_friction: float = 0.0  # N, the double pole's mu_c
-    pole_friction: float = 0.0  # N m s, the double pole's mu_p
-    substeps: int = 1  # integration steps of dt per network action (double pole)
-    observation: str = "state"  # "state" (Markov) or "positions" (no velocities)
-    fitness_kind: str = "steps"  # "steps" (the paper's) or "damping" (Gruau et al. 1996)
-    eval_steps: int = 1000  # the damping fitness's rollout, in network actions
-    generalization_threshold: int = 200  # the damping task's success: states of 625 balanced
+    poles: int = setting(1, choices=(1, 2))
+    max_steps: int = setting(100_000, 1, MAX_STEPS)
+    # rad, of the first pole: 0.1 rad single, 2.5 degrees double; inside the failure angle
+    initial_angle: float = setting(0.1)
+    angle_limit_deg: float = setting(15.0, 0, 90, lo_open=True, unit="degrees")
+    track_limit: float = setting(2.4, 0, 1000, lo_open=True, unit="m")
+    hidden: int = setting(10, 1, MAX_HIDDEN)
+    force_scale: float = setting(10.0, 0, 1e6, lo_open=True, unit="N")
+    dt: float = setting(0.01, 0, 1, lo_open=True, unit="s")
+    integrator: str = setting("euler", choices=tuple(INTEGRATORS))
+    dtype: str = setting("float32", choices=DTYPES)
+    figure_steps: int = setting(1000, 1, MAX_STEPS)  # length of the plotted trajectory of the best controller
+    # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
+    rollout: str = setting("eager", choices=ROLLOUTS)
+    cart_friction: float = setting(0.0, 0, 1000, unit="N")  # the double pole's mu_c
+    pole_friction: float = setting(0.0, 0, 1000, unit="N m s")  # the double pole's mu_p
+    substeps: int = setting(1, 1, 1000)  # integration steps of dt per network action (double pole)
+    observation: str = setting("state", choices=("state", "positions"))  # Markov, or no velocities
+    fitness_kind: str = setting("steps", choices=("steps", "damping"))  # the paper's, or Gruau et al.'s
+    eval_steps: int = setting(1000, 100, MAX_STEPS)  # the damping fitness's rollout, in network actions
+    # the damping task's success: states of 625 balanced
+    generalization_threshold: int = setting(200, 0, N_STATES)
 
     genome = "real"
 
     def __post_init__(self):
-        if self.poles not in (1, 2):
-            raise ValueError(f"poles must be 1 or 2, got {self.poles}")
-        if self.max_steps < 1 or self.figure_steps < 1 or self.eval_steps < 100:
-            raise ValueError("max_steps and figure_steps must be at least 1, eval_steps at least 100")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
-        for name, allowed in (("observation", ("state", "positions")), ("fitness_kind", ("steps", "damping")),
-                              ("rollout", ROLLOUTS)):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if not 0 <= self.generalization_threshold <= N_STATES:
-            raise ValueError(f"generalization_threshold must be in [0, 625], got {self.generalization_threshold}")
+        check_settings(self)
+        limit = math.radians(self.angle_limit_deg)
+        if not abs(self.initial_angle) < limit:  # a pole that starts failed scores 0 for everyone
+            raise SettingError("initial_angle", f"must lie strictly inside the failure angle, "
+                               f"|initial_angle| < {limit:.6g} rad (angle_limit_deg = "
+                               f"{self.angle_limit_deg:g}), got {self.initial_angle!r}")
+        for key, off in (("cart_friction", 0.0), ("pole_friction", 0.0), ("substeps", 1)):
+            if self.poles == 1 and getattr(self, key) != off:
+                raise SettingError(key, f"applies to the double pole (poles = 2), got {getattr(self, key)!r}")
         standard = dict(mu_c=self.cart_friction, mu_p=self.pole_friction, substeps=self.substeps)
-        if self.poles == 1 and standard != dict(mu_c=0.0, mu_p=0.0, substeps=1):
-            raise ValueError("cart_friction, pole_friction and substeps apply to the double pole (poles = 2)")
         plant_cls, extra = (SinglePole, {}) if self.poles == 1 else (DoublePole, standard)
         self.plant = plant_cls(angle_limit=math.radians(self.angle_limit_deg),
                                track_limit=self.track_limit, dt=self.dt, integrator=self.integrator,

@@ -4,6 +4,7 @@ from dataclasses import dataclass
 
 import torch
 
+from neuroevo.recipe import SettingError, check_settings, setting
 from neuroevo.genomes import BinaryEncoding, BinaryField
 from neuroevo.analysis.plots import panels
 from plants import ARXSystem
@@ -21,14 +22,17 @@ class SystemIdentificationTask:
     and the true plant's output; the fitness uses the last ``window + 1`` output errors.
     """
 
-    bits: int = 7
-    n_samples: int = 100
-    window: int = 30
-    data_seed: int = 0
+    bits: int = setting(7, 1, 24)
+    n_samples: int = setting(100, 2, 10**6)
+    window: int = setting(30, 0, 10**6)  # below n_samples
+    data_seed: int = setting(0, 0, 2**63 - 1)
 
     genome = "binary"
 
     def __post_init__(self):
+        check_settings(self)
+        if not self.window < self.n_samples:
+            raise SettingError("window", f"must be below n_samples ({self.n_samples}), got {self.window}")
         self.system = ARXSystem(n_samples=self.n_samples, window=self.window)
         root, gain = BinaryField(self.bits, -1.0, 1.0), BinaryField(self.bits, 0.0, 2.0)
         self.encoding = BinaryEncoding([root] * 4 + [gain, BinaryField(2, 0.0, 4.0)])

@@ -1,0 +1,166 @@
+"""Checkpoints: written atomically, and checked against the run's recipe before any use.
+
+A checkpoint is a dict of plain data and tensors, read with ``torch.load(...,
+weights_only=True)`` (no pickled object runs). Before a resumed run uses one, ``load`` checks
+that the file is readable, that it holds exactly the expected keys with values of the expected
+kinds, that its population has the shape, dtype and device the run's recipe gives, and that it
+was written from the same recipe: the checkpoint stores the resolved recipe and its
+``fingerprint``, a hash of everything a resumed run must keep (all but ``RESUMABLE``). A
+checkpoint written before fingerprints existed has neither; it resumes against its folder's
+recipe.toml as that file stands, every other check applied. Anything wrong is one
+``CheckpointError`` naming the file and what to do.
+"""
+import hashlib
+import json
+import math
+import os
+
+import torch
+
+from neuroevo.recipe import InputError
+
+# What a resumed run may change: its budget and its logging; every other recipe key is the run's.
+RESUMABLE = ("run.generations", "run.checkpoint_every")
+FIELDS = {"population": torch.Tensor, "optimizer": dict, "history": list, "evaluations": int,
+          "best": (dict, type(None)), "success_generation": (int, type(None)), "seed": int,
+          "wall_time": (float, int)}
+RECIPE_FIELDS = {"recipe": dict, "fingerprint": str}
+FIX = "restore checkpoint.pt from a copy, or start the run again with another --out"
+
+
+class CheckpointError(InputError):
+    """A checkpoint that cannot be used, with the file and the remedy in the message."""
+
+
+def kept(recipe):
+    """The recipe without the keys a resumed run may change."""
+    return {section: {key: value for key, value in table.items() if f"{section}.{key}" not in RESUMABLE}
+            for section, table in recipe.items()}
+
+
+def fingerprint(recipe):
+    """A hash of the resolved recipe's kept keys, written in every checkpoint."""
+    text = json.dumps(kept(recipe), sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def changed_keys(old, new):
+    """``section.key`` of every kept key whose value differs between two resolved recipes."""
+    old, new = kept(old), kept(new)
+    return [f"{section}.{key}" for section in sorted(set(old) | set(new))
+            for key in sorted(set(old.get(section, {})) | set(new.get(section, {})))
+            if old.get(section, {}).get(key) != new.get(section, {}).get(key)]
+
+
+def save(payload, path):
+    """Write ``payload`` to ``path`` atomically: a kill mid-write leaves the previous file."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def _read(path):
+    if path.is_dir():
+        raise CheckpointError(f"{path} is a directory, not a checkpoint; {FIX}")
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except OSError as error:
+        raise CheckpointError(f"cannot read {path}: {error.strerror or error}; {FIX}") from None
+    except Exception as error:  # noqa: BLE001 - torch.load fails in many ways on a damaged
+        # file (UnpicklingError, EOFError, RuntimeError, ...), and some of its texts advise
+        # unsafe loading: only the kind is shown
+        raise CheckpointError(f"{path} is not a readable neuroevo checkpoint ({type(error).__name__}: "
+                              f"damaged, cut short, or another program's file); {FIX}") from None
+
+
+def _is_kind(value, kinds):
+    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
+    return isinstance(value, kinds) and not (isinstance(value, bool) and bool not in kinds)
+
+
+def _check_fields(payload, path):
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"{path} holds a {type(payload).__name__}, not a neuroevo checkpoint; {FIX}")
+    missing = [key for key in FIELDS if key not in payload]
+    unknown = [key for key in payload if key not in FIELDS and key not in RECIPE_FIELDS]
+    if missing or unknown:
+        what = "; ".join(part for part in (missing and f"missing {', '.join(map(str, missing))}",
+                                           unknown and f"unknown {', '.join(map(str, unknown))}") if part)
+        raise CheckpointError(f"{path} is not a neuroevo checkpoint ({what}); {FIX}")
+    for key, kinds in {**FIELDS, **RECIPE_FIELDS}.items():
+        if key in payload and not _is_kind(payload[key], kinds):
+            raise CheckpointError(f"{path}: its {key} is a {type(payload[key]).__name__}, "
+                                  f"not what neuroevo writes; {FIX}")
+
+
+def _check_tensor(name, tensor, shape, dtype, path):
+    """A tensor of the run's layout, on the CPU, with finite values where it is real."""
+    if not isinstance(tensor, torch.Tensor) or tensor.shape != shape or tensor.dtype != dtype \
+            or tensor.device.type != "cpu":
+        found = (f"{tuple(tensor.shape)} {tensor.dtype} on {tensor.device}"
+                 if isinstance(tensor, torch.Tensor) else type(tensor).__name__)
+        raise CheckpointError(f"{path}: its {name} is {found}, this run's recipe gives {tuple(shape)} "
+                              f"{dtype}: the checkpoint is another run's; {FIX}")
+    if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+        raise CheckpointError(f"{path}: its {name} has non-finite values; {FIX}")
+
+
+def _check_counts(payload, path):
+    numbers = {"seed": (0, 2**63 - 1), "evaluations": (0, math.inf),
+               "success_generation": (0, len(payload["history"]) - 1)}
+    for key, (lo, hi) in numbers.items():
+        value = payload[key]
+        if value is not None and not lo <= value <= hi:
+            raise CheckpointError(f"{path}: its {key} is {value}, outside [{lo}, {hi}]; {FIX}")
+    if not (math.isfinite(payload["wall_time"]) and payload["wall_time"] >= 0):
+        raise CheckpointError(f"{path}: its wall_time is {payload['wall_time']}; {FIX}")
+    if not all(isinstance(record, dict) for record in payload["history"]):
+        raise CheckpointError(f"{path}: its history is not a list of generation records; {FIX}")
+
+
+def _check_best(best, shape, dtype, path):
+    if best is None:
+        return
+    if set(best) != {"genome", "fitness", "generation"} or not _is_kind(best["fitness"], (float, int)) \
+            or not math.isfinite(best["fitness"]):
+        raise CheckpointError(f"{path}: its best controller record is not neuroevo's; {FIX}")
+    _check_tensor("best genome", best["genome"], shape[1:], dtype, path)
+
+
+def _check_recipe(payload, recipe, path):
+    if "fingerprint" not in payload:  # written before fingerprints: the folder's recipe.toml rules
+        return
+    if payload["fingerprint"] == fingerprint(recipe):
+        return
+    saved = payload.get("recipe", {})
+    keys = changed_keys(saved, recipe) or ["(the recipe)"]
+    first = keys[0]
+    section, _, key = first.partition(".")
+    was, now = saved.get(section, {}).get(key), recipe.get(section, {}).get(key)
+    raise CheckpointError(
+        f"{first} differs from the run in {path.parent} ({was!r} when it started, {now!r} now"
+        f"{'; also ' + ', '.join(keys[1:]) if keys[1:] else ''}): a resumed run keeps its recipe "
+        f"except {', '.join(RESUMABLE)}; undo the change in {path.parent / 'recipe.toml'}, "
+        f"or start a new run with another --out")
+
+
+def load(path, recipe, shape, dtype):
+    """The checkpoint at ``path``, checked against the run's resolved ``recipe`` and its
+    population's ``shape`` and ``dtype``; ``CheckpointError`` says what is wrong."""
+    payload = _read(path)
+    _check_fields(payload, path)
+    _check_recipe(payload, recipe, path)
+    _check_tensor("population", payload["population"], shape, dtype, path)
+    _check_best(payload["best"], shape, dtype, path)
+    _check_counts(payload, path)
+    return payload
+
+
+def load_optimizer_state(optimizer, state, path):
+    """``optimizer.load_state_dict(state)``, its refusal turned into one ``CheckpointError``."""
+    try:
+        optimizer.load_state_dict(state)
+    except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as error:
+        detail = " ".join(f"{type(error).__name__}: {error}".split())  # one line
+        raise CheckpointError(f"{path}: its optimizer state does not fit this run's "
+                              f"{type(optimizer).__name__} ({detail}); {FIX}") from None
