@@ -171,11 +171,11 @@ def build_settings(cls, table, section):
         raise RecipeError(f"{section}.{error}") from None
 
 
-def numbers_in(value):
+def _numbers(value):
     """The numbers in a recipe value (itself, or a list's items, nested)."""
     if isinstance(value, (list, tuple)):
         for item in value:
-            yield from numbers_in(item)
+            yield from _numbers(item)
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
         yield value
 
@@ -184,7 +184,7 @@ def check_finite(recipe):
     """Refuse a NaN or infinite number anywhere in the recipe, naming its key."""
     for section, table in recipe.items():
         for key, value in table.items():
-            if not all(math.isfinite(v) for v in numbers_in(value) if isinstance(v, float)):
+            if not all(math.isfinite(v) for v in _numbers(value) if isinstance(v, float)):
                 raise RecipeError(f"{section}.{key} must hold finite numbers, got {value!r}")
 
 
@@ -194,17 +194,34 @@ def optimizer_parameters(optimizer_cls):
             if p.kind is p.KEYWORD_ONLY and name != "generator"}
 
 
+def _kind(default):
+    """What may replace an optimizer's default in a recipe: a value of its kind (numbers for
+    a number, a list for a pair), or, for a None default, anything the constructor takes."""
+    for kind in (bool, str, (list, tuple)):
+        if isinstance(default, kind):
+            return kind
+    return (int, float) if isinstance(default, (int, float)) else None
+
+
 def check_optimizer_table(optimizer_cls, table):
-    """Refuse keys that are not keyword arguments of the optimizer's constructor, and booleans
-    where its default is not one (Python would take them as the numbers 0 and 1); the
-    constructor checks the rest."""
+    """Refuse keys that are not keyword arguments of the optimizer's constructor, values of
+    another kind than its default, and booleans where the default is not one (Python would
+    take them as the numbers 0 and 1); the constructor checks the rest."""
     defaults = optimizer_parameters(optimizer_cls)
     for key, value in table.items():
         if key not in defaults:
             raise RecipeError(f"unknown key optimizer.{key}{_suggest(key, defaults)}; "
                               f"{optimizer_cls.__name__} takes: {', '.join(defaults)}")
-        if not isinstance(defaults[key], bool) and _holds_boolean(value):
+        kind = _kind(defaults[key])
+        if kind is not None and (not isinstance(value, kind) or isinstance(value, bool) != (kind is bool)):
+            raise RecipeError(f"optimizer.{key} must be {_kind_name(kind)} (like its default "
+                              f"{_toml_value(defaults[key])}), got {_toml_value(value)}")
+        if kind is not bool and _holds_boolean(value):
             raise RecipeError(f"optimizer.{key} takes no true/false value, got {_toml_value(value)}")
+
+
+def _kind_name(kind):
+    return {bool: "true or false", str: "a string", (list, tuple): "a list"}.get(kind, "a number")
 
 
 def _holds_boolean(value):

@@ -16,6 +16,7 @@ exactly the state of an uninterrupted one.
 import dataclasses
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from neuroevo.analysis.plots import fitness_curve
 from neuroevo.genomes import binary_population, check_bounds, population_diversity, real_population
 from neuroevo.optim import OPTIMIZERS
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
-                             check_optimizer_table, dump_recipe, load_recipe, numbers_in,
+                             check_optimizer_table, dump_recipe, load_recipe,
                              optimizer_parameters, parse_override)
 from neuroevo.tasks import TASKS
 
@@ -56,29 +57,40 @@ def _named(registry, table, section):
 # Headroom between the genes' largest magnitude and the dtype's: a network's weighted sums of
 # thousands of genes times inputs must stay finite.
 GENE_HEADROOM = 1e6
-GENE_SCALE_KEYS = ("bounds", "init_range", "mutation_scale", "sigma0")  # optimizer keys in gene units
+RANGE_KEYS = ("bounds", "init_range")  # optimizer keys that are gene ranges
+STEP_KEYS = ("mutation_scale", "sigma0", "lr")  # optimizer keys that are steps in gene units
 
 
-def _check_gene_scale(task, population, kwargs):
-    """Real genomes: every gene-valued setting within what the task's dtype holds with
-    ``GENE_HEADROOM`` to spare, and the initial range inside the optimizer's bounds (checked
-    here, before a population is drawn from them)."""
+def _check_genes(task, population, kwargs):
+    """Real genomes: the gene ranges within what the task's dtype holds with ``GENE_HEADROOM``
+    to spare, the initial range inside the optimizer's bounds, and no step wider than the
+    range the genes live in (bounds, else the initial range): such a step, clamped or not,
+    throws the genes to the edges or past any finite weight. Checked before a population is
+    drawn from these ranges."""
     limit = torch.finfo(task.torch_dtype).max / GENE_HEADROOM
-    settings = {"population.init_range": population.init_range,
-                **{f"optimizer.{key}": kwargs.get(key) for key in GENE_SCALE_KEYS}}
-    for key, value in settings.items():
-        if any(abs(number) > limit for number in numbers_in(value)):
+    ranges = {"population.init_range": population.init_range,
+              **{f"optimizer.{key}": kwargs.get(key) for key in RANGE_KEYS}}
+    for key, value in ranges.items():
+        if value is None:
+            continue
+        try:
+            lo, hi = check_bounds(value)
+        except ValueError as error:
+            raise RecipeError(f"{key} {str(error).partition(' ')[2]}") from None
+        if max(abs(lo), abs(hi)) > limit:
             raise RecipeError(f"{key} must stay within +-{limit:.3g} for task.dtype = "
                               f"{task.dtype!r} genes, got {value!r}")
     bounds, init_range = kwargs.get("bounds"), population.init_range
-    if bounds is not None:
-        try:
-            bounds = check_bounds(bounds)
-        except ValueError as error:
-            raise RecipeError(f"optimizer.{error}") from None
     if bounds is not None and init_range is not None and not (
             bounds[0] <= init_range[0] and init_range[1] <= bounds[1]):
         raise RecipeError(f"population.init_range {init_range} must lie inside optimizer.bounds {bounds}")
+    gene_range = next(value for value in (bounds, init_range, kwargs.get("init_range")) if value is not None)
+    width = gene_range[1] - gene_range[0]
+    for key in STEP_KEYS:
+        step = kwargs.get(key)
+        if isinstance(step, (int, float)) and not isinstance(step, bool) and step > width:
+            raise RecipeError(f"optimizer.{key} must be at most the width of the genes' range "
+                              f"{list(gene_range)} ({width:g}), got {step!r}")
 
 
 def resolve(recipe):
@@ -108,7 +120,7 @@ def resolve(recipe):
     resolved["population"] = {k: v for k, v in resolved["population"].items() if v is not None}
     setup = Setup(resolved, task, population, run, optimizer_cls, kwargs)
     if task.genome == "real":
-        _check_gene_scale(task, population, kwargs)
+        _check_genes(task, population, kwargs)
     # building the optimizer on a throwaway population checks every hyperparameter
     make_optimizer(setup, initial_population(setup, torch.Generator().manual_seed(0)))
     return setup
@@ -131,7 +143,8 @@ def population_layout(setup):
 def _optimizer_message(error, kwargs):
     """The optimizer's message with the recipe key it names: ``optimizer.pm0 must be ...``."""
     text = " ".join(str(error).split())
-    return f"optimizer.{text}" if text.split(" ", 1)[0] in kwargs else f"optimizer: {text}"
+    named = re.match(r"[A-Za-z_]\w*", text)
+    return f"optimizer.{text}" if named and named.group() in kwargs else f"optimizer: {text}"
 
 
 def make_optimizer(setup, population, generator=None):

@@ -58,8 +58,9 @@ def parse_seeds(text):
         first, dash, last = part.partition("-")
         try:
             lo, hi = parse_seed(first), parse_seed(last if dash else first)
-        except RecipeError as error:
-            raise RecipeError(f"--seeds takes seeds like 0-9 or 0,2,5-7: {error}") from None
+        except RecipeError:
+            raise RecipeError(f"--seeds takes seeds like 0-9 or 0,2,5-7, each an integer in "
+                              f"[0, 2**63 - 1], got {text!r}") from None
         if lo > hi:
             raise RecipeError(f"--seeds range {part!r} ends before it starts")
         ranges.append((lo, hi))

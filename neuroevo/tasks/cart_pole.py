@@ -72,7 +72,7 @@ class CartPoleTask:
         limit = math.radians(self.angle_limit_deg)
         if not abs(self.initial_angle) < limit:  # a pole that starts failed scores 0 for everyone
             raise SettingError("initial_angle", f"must lie strictly inside the failure angle, "
-                               f"|initial_angle| < {limit:.6g} rad (angle_limit_deg = "
+                               f"|initial_angle| < {limit:.6g} rad (task.angle_limit_deg = "
                                f"{self.angle_limit_deg:g}), got {self.initial_angle!r}")
         for key, off in (("cart_friction", 0.0), ("pole_friction", 0.0), ("substeps", 1)):
             if self.poles == 1 and getattr(self, key) != off:
