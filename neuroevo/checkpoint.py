@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import warnings
 
 import torch
 
@@ -63,9 +64,11 @@ def _read(path):
     if path.is_dir():
         raise CheckpointError(f"{path} is a directory, not a checkpoint; {FIX}")
     try:
-        return torch.load(path, weights_only=True, map_location="cpu")
-    except OSError as error:
-        raise CheckpointError(f"cannot read {path}: {error.strerror or error}; {FIX}") from None
+        with warnings.catch_warnings():  # torch's warnings on odd files: the error below says it
+            warnings.simplefilter("ignore")
+            return torch.load(path, weights_only=True, map_location="cpu")
+    except PermissionError as error:
+        raise CheckpointError(f"cannot read {path}: {error.strerror}; {FIX}") from None
     except Exception as error:  # noqa: BLE001 - torch.load fails in many ways on a damaged
         # file (UnpicklingError, EOFError, RuntimeError, ...), and some of its texts advise
         # unsafe loading: only the kind is shown
@@ -133,7 +136,9 @@ def _check_recipe(payload, recipe, path):
     if payload["fingerprint"] == fingerprint(recipe):
         return
     saved = payload.get("recipe", {})
-    keys = changed_keys(saved, recipe) or ["(the recipe)"]
+    keys = changed_keys(saved, recipe)
+    if not keys:  # the stored recipe is this one: the fingerprint itself was altered
+        raise CheckpointError(f"{path}: its recipe fingerprint does not match its recipe; {FIX}")
     first = keys[0]
     section, _, key = first.partition(".")
     was, now = saved.get(section, {}).get(key), recipe.get(section, {}).get(key)
