@@ -291,3 +291,19 @@ def test_a_run_killed_anywhere_resumes_bit_identically(kill, uninterrupted, tmp_
     assert torch.equal(resumed["optimizer"]["generator"], expected["optimizer"]["generator"])
     summary = json.loads((folder / "summary.json").read_text())
     assert {**summary, "wall_time_s": 0} == {**expected_summary, "wall_time_s": 0}
+
+
+def test_a_study_resumes_its_seeds_only_with_its_own_recipe(tmp_path, capsys):
+    recipe, out = RECIPES / "sysid_mga.toml", tmp_path / "study"
+    budget = ["--set", "population.size=10", "--set", "run.checkpoint_every=1"]
+    run = Run.start(recipe, out / "seed-1", seed=1, overrides=[s for s in budget if s != "--set"])
+    run.open(progress=False)
+    run.advance()  # seed 1 stopped after one generation: a checkpoint, no summary
+    run.writer.close()
+    args = ["run", str(recipe), "--seeds", "0-1", "--out", str(out), "--quiet", *budget]
+    before = snapshot(out)
+    assert cli.main([*args, "--set", "optimizer.pm0=0.9", "--set", "run.generations=2"]) == 2
+    assert "optimizer.pm0 differs" in capsys.readouterr().err
+    assert snapshot(out) == before and not (out / "seed-0").exists()  # seed 0 not started either
+    assert cli.main([*args, "--set", "run.generations=2"]) == 0  # a larger budget is the same run
+    assert len(good(out / "seed-1")["history"]) == 2
