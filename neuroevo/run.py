@@ -3,15 +3,18 @@
 The run folder holds::
 
     recipe.toml      the resolved recipe (every default written out), what --resume reads
-    checkpoint.pt    population, optimizer state, history, best string (written atomically)
+    checkpoint.pt    population, optimizer state, history, best string, the recipe and its
+                     fingerprint (written atomically; checked before use, ``neuroevo.checkpoint``)
     best.pt          the best controller: genome, fitness, generation, recipe
-    summary.json     the final figures of merit
+    summary.json     the final figures of merit, strict JSON: a non-finite one is null and named
+                     in ``non_finite``; ``diverged`` when every controller failed (``Run.diverged``)
     figures/*.png    the experiment's figures (also sent to TensorBoard)
     tensorboard/     scalars each generation and fitness histograms
 
 Everything random comes from one ``torch.Generator`` seeded with the run's seed, and every
 task's fitness is a deterministic function of the population, so a resumed run ends in
-exactly the state of an uninterrupted one.
+exactly the state of an uninterrupted one. A resumed run keeps its recipe: only
+``checkpoint.RESUMABLE`` keys (the budget, logging) may change, by ``--set`` or in recipe.toml.
 """
 import dataclasses
 import json
@@ -54,6 +57,7 @@ def _named(registry, table, section):
     return registry[name]
 
 
+MAX_POPULATION_GENES = 2 * 10**8  # 800 MB of float32 genes: beyond, a typo, not a population
 # Headroom between the genes' largest magnitude and the dtype's: a network's weighted sums of
 # thousands of genes times inputs must stay finite.
 GENE_HEADROOM = 1e6
@@ -119,6 +123,9 @@ def resolve(recipe):
     }
     resolved["population"] = {k: v for k, v in resolved["population"].items() if v is not None}
     setup = Setup(resolved, task, population, run, optimizer_cls, kwargs)
+    if population.size * task.n_genes > MAX_POPULATION_GENES:
+        raise RecipeError(f"population.size = {population.size} strings of {task.n_genes} genes is "
+                          f"more than {MAX_POPULATION_GENES:.0e} genes; shrink it or the task's network")
     if task.genome == "real":
         _check_genes(task, population, kwargs)
     # building the optimizer on a throwaway population checks every hyperparameter

@@ -4,7 +4,9 @@
 ``DIR/study.json`` and ``DIR/study.md``: the median, interquartile range and count of every
 numeric entry of the runs' ``summary.json`` (nested entries flattened as ``estimate.p1``), and
 the success rate where the task has a success test. Running the same command again skips the
-seeds already finished and resumes the others from their checkpoints.
+seeds already finished and resumes the others from their checkpoints, provided the command's
+recipe is theirs up to the budget (``checkpoint.RESUMABLE``): a study can be extended with
+more generations, any other change is refused before any seed runs.
 
 The seeds run together (``run_together``): each generation the populations of every unfinished
 run are evaluated in one batch, one rollout of R times the population rather than R rollouts.

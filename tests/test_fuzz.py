@@ -262,3 +262,10 @@ def test_random_edits_of_a_recipe_file_are_refused_cleanly_or_accepted(recipe, t
         shutil.rmtree(tmp_path / "out", ignore_errors=True)
         counts.setdefault(kind, []).append(text)
     assert set(counts) <= {"refused", "accepted"}, {k: v[:3] for k, v in counts.items()}
+
+
+def test_a_population_too_big_for_memory_is_refused_before_it_is_drawn(trap, capsys, tmp_path):
+    argv = ["run", str(RECIPES[0].parent / "single_pole.toml"), "--out", str(tmp_path / "out"),
+            "--set", "population.size=1000000", "--set", "task.hidden=4096"]
+    kind, line = outcome(argv, capsys, tmp_path / "out")
+    assert kind == "refused" and "population.size" in line
