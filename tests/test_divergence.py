@@ -3,6 +3,7 @@ stays strict JSON: a non-finite figure of merit is null, its key listed in ``non
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from neuroevo import cli
@@ -43,3 +44,10 @@ def test_a_healthy_run_is_not_flagged(tmp_path, capsys):
     summary = strict((tmp_path / "run" / "summary.json").read_text())
     assert summary["diverged"] is False and summary["non_finite"] == [] and summary["best_fitness"] > 0
     assert capsys.readouterr().err == ""
+
+
+def test_the_diversity_of_big_float32_genes_is_finite():
+    """Squares of genes near 1e20 overflow float32; the logged diversity must not be inf."""
+    from neuroevo.genomes import population_diversity
+    population = torch.tensor([[1e20, -1e20], [-1e20, 1e20], [0.0, 0.0]], dtype=torch.float32)
+    assert population_diversity(population) == pytest.approx(1e20)
