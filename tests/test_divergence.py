@@ -47,7 +47,8 @@ def test_a_healthy_run_is_not_flagged(tmp_path, capsys):
 
 
 def test_the_diversity_of_big_float32_genes_is_finite():
-    """Squares of genes near 1e20 overflow float32; the logged diversity must not be inf."""
+    """Genes spread near float32's largest value overflow a float32 standard deviation; the
+    logged diversity must not be inf."""
     from neuroevo.genomes import population_diversity
-    population = torch.tensor([[1e20, -1e20], [-1e20, 1e20], [0.0, 0.0]], dtype=torch.float32)
-    assert population_diversity(population) == pytest.approx(1e20)
+    population = (torch.rand(100, 120, generator=torch.Generator().manual_seed(0)) * 2 - 1) * 1e37
+    assert population_diversity(population) == pytest.approx(1e37 / 3**0.5, rel=0.05)
