@@ -107,6 +107,6 @@ def population_diversity(population):
     ``p`` (1 for an even split, 0 once every string agrees on that bit)."""
     flat = population.reshape(population.shape[0], -1)
     if flat.is_floating_point():
-        return float(flat.std(0).mean())
+        return float(flat.double().std(0).mean())  # float32 squares of big genes overflow
     p = flat.double().mean(0)
     return float((4 * p * (1 - p)).mean())

@@ -194,7 +194,7 @@ def test_a_backprop_run_resumes_exactly_like_an_uninterrupted_one(tmp_path):
 
 
 def test_bad_settings_fail_before_any_work(tmp_path):
-    with pytest.raises(RecipeError, match=r"\[optimizer\]: lr must be in"):
+    with pytest.raises(RecipeError, match=r"^optimizer.lr must be in"):
         Run.start(RECIPES / "arm1_bp.toml", tmp_path / "run", overrides=["optimizer.lr=-0.1"])
     for setting, name in (("encoder_resolution=-1e-3", "encoder_resolution"),
                           ("model_mass_factor=0.0", "model_mass_factor")):

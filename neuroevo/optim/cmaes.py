@@ -54,7 +54,9 @@ def cmaes_update(state, ranked_y, constants, generation):
     p_sigma = (1 - c["c_sigma"]) * state["p_sigma"] + \
         math.sqrt(c["c_sigma"] * (2 - c["c_sigma"]) * c["mu_eff"]) * (inv_sqrt_c @ y_w)  # eq. (43)
     norm = float(p_sigma.norm())
-    sigma = state["sigma"] * math.exp(c["c_sigma"] / c["d_sigma"] * (norm / c["chi_n"] - 1))  # eq. (44)
+    # eq. (44), the exponent capped at 1 as pycma does: a near-singular C (a direction whose
+    # variance has collapsed) can make ||p_sigma|| huge, and sigma must not overflow
+    sigma = state["sigma"] * math.exp(min(1.0, c["c_sigma"] / c["d_sigma"] * (norm / c["chi_n"] - 1)))
     h_sigma = norm / math.sqrt(1 - (1 - c["c_sigma"]) ** (2 * (generation + 1))) < \
         (1.4 + 2 / (n + 1)) * c["chi_n"]  # the stall of p_c, below eq. (46)
     p_c = (1 - c["c_c"]) * state["p_c"] + \
