@@ -1,4 +1,5 @@
-"""Helpers the plant tests share: open-loop rollouts and first-principles energies.
+"""Helpers the plant tests share: open-loop rollouts, first-principles energies, and a known
+stabilizing controller of the single pole.
 
 The energies here are written from the geometry of the bodies only (positions and
 velocities of the mass elements), never from a plant's equations of motion, so that a
@@ -89,3 +90,14 @@ def relative_energy_drift(plant, energy, state0: Tensor, n_steps: int) -> float:
         state = plant.step(state, u)
         drift = torch.maximum(drift, (energy(state) - e0).abs() / e0.abs())
     return float(drift.max())
+
+
+def stabilizer(n_hidden: int = 10, dtype: torch.dtype = torch.float64) -> Tensor:
+    """A paper-network genome (4 inputs, ``n_hidden`` units) that is, for small states, about
+    the linear feedback u = x + 2 x_dot + 30 theta + 5 theta_dot, which balances the paper's
+    single pole: one hidden unit carries the feedback in its near-linear range."""
+    hidden = torch.zeros(5, n_hidden, dtype=dtype)
+    hidden[:4, 0] = 0.04 * torch.tensor([1.0, 2.0, 30.0, 5.0], dtype=dtype)
+    output = torch.zeros(n_hidden + 1, 1, dtype=dtype)
+    output[0, 0] = 10.0
+    return torch.cat((hidden.flatten(), output.flatten()))

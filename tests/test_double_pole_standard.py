@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from plant_checks import cart_with_poles_energy
+from plant_checks import cart_with_poles_energy, stabilizer
 
 from neuroevo.recipe import load_recipe
 from neuroevo.run import resolve
@@ -245,16 +245,6 @@ def neat_damping(states_after, t, n_steps=1000):
         return 0.1 * t / n_steps
     jiggle = sum(sum(abs(v) for v in states_after[k][:4]) for k in range(t - 100, t))
     return 0.1 * t / n_steps + 0.9 * 0.75 / jiggle
-
-
-def stabilizer():
-    """A single-pole genome (4 inputs, 10 hidden) close to the linear feedback
-    u = x + 2 x_d + 30 th + 5 th_d for small states."""
-    hidden = torch.zeros(5, 10, dtype=torch.float64)
-    hidden[:4, 0] = 0.04 * torch.tensor([1.0, 2.0, 30.0, 5.0], dtype=torch.float64)
-    output = torch.zeros(11, 1, dtype=torch.float64)
-    output[0, 0] = 10.0
-    return torch.cat((hidden.flatten(), output.flatten()))
 
 
 def test_damping_fitness_is_gruaus_over_the_last_hundred_balanced_states():

@@ -20,6 +20,7 @@ from neuroevo.benchmarks import rollouts
 from neuroevo.controllers import BatchedMLP
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, tracking_error_fast
 from neuroevo.rollouts.eager import balance_steps, quintic_path, tracking_error
+from plant_checks import stabilizer
 from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
 
 CART_POLES = {"single": SinglePole, "double": DoublePole}
@@ -39,16 +40,6 @@ def reference(plant, network, genomes, state0, max_steps):
     return steps, state
 
 
-def stabilizer(network, dtype):
-    """A genome whose network is, for small states, about the linear feedback
-    u = x + 2 x_dot + 30 theta + 5 theta_dot that balances the paper's single pole."""
-    hidden = torch.zeros(network.n_inputs + 1, network.n_hidden, dtype=dtype)
-    hidden[:4, 0] = 0.04 * torch.tensor([1.0, 2.0, 30.0, 5.0], dtype=dtype)
-    output = torch.zeros(network.n_hidden + 1, 1, dtype=dtype)
-    output[0, 0] = 10.0
-    return torch.cat((hidden.flatten(), output.flatten()))
-
-
 def population(kind, dtype, size=64, seed=0, hidden=3):
     """Moderate random controllers from random start states, failing from step 0 to past
     MAX_STEPS, plus a NaN-producing genome, an already failed start and (single pole) a
@@ -65,7 +56,7 @@ def population(kind, dtype, size=64, seed=0, hidden=3):
     genomes[3, 7] = math.nan  # a NaN force: fails at the first step
     state0[4, 2] = 0.5  # beyond 15 degrees: failed from the start
     if kind == "single":
-        genomes[5] = stabilizer(network, dtype)
+        genomes[5] = stabilizer(network.n_hidden, dtype)
         state0[5] = torch.tensor([0.0, 0.0, 0.1, 0.0], dtype=dtype)
     return plant, network, genomes, state0
 

@@ -7,6 +7,7 @@ import torch
 from neuroevo.rollouts import engine
 from neuroevo.tasks.generalization import GRID_STEPS, generalization_score, generalization_states
 from neuroevo.tasks.cart_pole import CartPoleTask
+from plant_checks import stabilizer
 
 
 def neat_grid():
@@ -35,14 +36,6 @@ def test_the_grid_is_the_literatures_625_states():
         generalization_states(3)
 
 
-def stabilizer():
-    hidden = torch.zeros(5, 10)
-    hidden[:4, 0] = 0.04 * torch.tensor([1.0, 2.0, 30.0, 5.0])  # u ~ x + 2 x_d + 30 th + 5 th_d
-    output = torch.zeros(11, 1)
-    output[0, 0] = 10.0
-    return torch.cat((hidden.flatten(), output.flatten()))
-
-
 def test_the_score_counts_the_grid_states_balanced_for_1000_steps(monkeypatch):
     """The score is the count of grid states whose rollout reaches 1,000 steps: checked with
     a stand-in rollout (steps = 1000 where x > 0, else 999), which also sees the task's grid
@@ -66,5 +59,5 @@ def test_a_stabilizer_generalizes_on_the_single_pole(monkeypatch):
     """A real eager rollout of the 625 states: a linear stabilizer of the paper's single pole
     balances most of them (measured 553) but not all."""
     monkeypatch.setenv(engine.COMPILE_ENV, "0")
-    score = generalization_score(CartPoleTask(poles=1), stabilizer())
+    score = generalization_score(CartPoleTask(poles=1), stabilizer(dtype=torch.float32))
     assert 200 <= score < 625

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from matplotlib.patches import Rectangle
 
-from neuroevo.recipe import RECIPES, load_recipe
+from neuroevo.recipe import RECIPES, load_recipe  # noqa: F401 - RECIPES: the notebooks import it from here
 from neuroevo.rollouts.eager import simulate
 from neuroevo.run import resolve
 from neuroevo.study import run_study

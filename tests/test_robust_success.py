@@ -1,0 +1,41 @@
+"""The robust success test (task.robust_starts): a champion must also balance from start states
+whose first pole is moved by at most robust_perturbation, so that a success resting on one
+trajectory's rounding does not count."""
+import torch
+
+from neuroevo.tasks.cart_pole import CartPoleTask
+from plant_checks import stabilizer
+
+
+def test_the_offsets_reach_the_perturbation_on_both_sides_and_never_zero():
+    task = CartPoleTask(robust_starts=4, robust_perturbation=1e-6)
+    assert task.robust_offsets() == [5e-7, -5e-7, 1e-6, -1e-6]
+    assert CartPoleTask(robust_starts=3, robust_perturbation=2e-6).robust_offsets() == [1e-6, -1e-6, 2e-6]
+
+
+def test_a_marginal_success_is_refused_and_a_robust_one_kept():
+    """An uncontrolled pole (all weights 0, so u = 0) falls at a step that moves with its start
+    angle. Just below an angle where the fall comes one step earlier, a budget of exactly the
+    steps it balances is 'solved' from the nominal start only."""
+    probe = CartPoleTask(poles=1, dtype="float64", max_steps=1000)
+    genome = torch.zeros(probe.n_genes, dtype=torch.float64)
+
+    def fall(angle):
+        state0 = probe.initial_state(1)
+        state0[0, 2] = angle
+        return int(probe.balance(genome.unsqueeze(0), state0, 1000)[0])
+
+    lo, hi = 0.05, 0.06  # the fall comes earlier from further out: bisect to where it changes
+    assert fall(hi) < fall(lo)
+    while hi - lo > 1e-9:
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if fall(mid) == fall(lo) else (lo, mid)
+    nominal = lo - 2e-7  # 1e-6 further out falls one step earlier; 1e-6 nearer, no earlier
+    budget = fall(nominal)
+    assert fall(nominal + 1e-6) == budget - 1
+    settings = dict(poles=1, dtype="float64", max_steps=budget, initial_angle=nominal)
+    assert CartPoleTask(**settings).solved(genome, float(budget))  # the paper's test alone
+    assert not CartPoleTask(**settings, robust_starts=2).solved(genome, float(budget))
+    robust = CartPoleTask(poles=1, dtype="float64", max_steps=2000, robust_starts=4)
+    assert robust.solved(stabilizer(), 2000.0)
+    assert not robust.solved(stabilizer(), 1999.0)  # the nominal start must pass first
