@@ -1,10 +1,15 @@
 """The robust success test (task.robust_starts): a champion must also balance from start states
 whose first pole is moved by at most robust_perturbation, so that a success resting on one
 trajectory's rounding does not count."""
+from pathlib import Path
+
+import pytest
 import torch
 
 from neuroevo.tasks.cart_pole import CartPoleTask
 from plant_checks import stabilizer
+
+DATA = Path(__file__).parent / "data"
 
 
 def test_the_offsets_reach_the_perturbation_on_both_sides_and_never_zero():
@@ -39,3 +44,20 @@ def test_a_marginal_success_is_refused_and_a_robust_one_kept():
     robust = CartPoleTask(poles=1, dtype="float64", max_steps=2000, robust_starts=4)
     assert robust.solved(stabilizer(), 2000.0)
     assert not robust.solved(stabilizer(), 1999.0)  # the nominal start must pass first
+
+
+@pytest.mark.slow  # eager rollouts of about 9,200 and 1,100 actions
+def test_the_float32_champion_that_passed_by_rounding_luck_is_refused():
+    """A real marginal success: the champion with which seed 0 of
+    recipes/double_pole_standard.toml (float32, fused rollout) passed the literature's test,
+    balancing all 100,000 actions from the start state (in float32, eager as fused). Measured,
+    not repeated here for their cost: in float64 it balances 27,599 actions from the start
+    state. Here: moved by 1e-6 rad it falls, in float32 and in float64."""
+    saved = torch.load(DATA / "marginal_double_pole_champion.pt", weights_only=True)
+    settings = dict(saved["task"], rollout="eager", figure_steps=10)
+    genome = saved["genome"]
+    literature = float(settings["max_steps"])  # the fitness its run recorded
+    assert CartPoleTask(**settings).solved(genome, literature)
+    for dtype in ("float32", "float64"):
+        robust = CartPoleTask(**dict(settings, dtype=dtype, robust_starts=1))
+        assert not robust.solved(genome.to(robust.torch_dtype), literature)
