@@ -66,6 +66,9 @@ class CartPoleTask:
     pole_friction: float = setting(0.0, 0, 1000, unit="N m s")  # the double pole's mu_p
     substeps: int = setting(1, 1, 1000)  # integration steps of dt per network action (double pole)
     observation: str = setting("state", choices=("state", "positions"))  # Markov, or no velocities
+    # what each observed input is divided by before the network sees it (None: 1), as the
+    # literature's networks see x / 4.8, x_dot / 2, theta / 0.52, theta_dot / 2 (NEAT's evalNet)
+    input_scale: list = setting(None, optional=True)
     fitness_kind: str = setting("steps", choices=("steps", "damping"))  # the paper's, or Gruau et al.'s
     eval_steps: int = setting(1000, 100, MAX_STEPS)  # the damping fitness's rollout, in network actions
     # the damping task's success: states of 625 balanced
@@ -97,16 +100,23 @@ class CartPoleTask:
             (0,) + self.plant.angle_indices
         self.n_genes = BatchedMLP(len(self.inputs), self.hidden, 1).n_weights
         self.torch_dtype = getattr(torch, self.dtype)
+        if self.input_scale is not None and (len(self.input_scale) != len(self.inputs) or
+                                             not all(0 < v < math.inf for v in self.input_scale)):
+            raise SettingError("input_scale", f"must be {len(self.inputs)} finite numbers > 0, one per "
+                               f"observed input, got {self.input_scale!r}")
         self._champion_results = {}  # genome bytes -> champion_test's, ("robust", bytes) -> the robust test's
 
     def full_weights(self, genomes):
         """(P, n_genes) genomes as weights of ``self.network``, which sees the whole state: the
-        unobserved inputs get weight 0, so its outputs are those of the smaller network."""
-        if len(self.inputs) == self.plant.n_state:
+        unobserved inputs get weight 0, so its outputs are those of the smaller network, and
+        an input's weights are divided by its ``input_scale``, so the network sees x / scale."""
+        if len(self.inputs) == self.plant.n_state and self.input_scale is None:
             return genomes
         width = self.hidden or 1  # the columns of the matrix the inputs feed (no hidden layer: the output's)
         n_rows = len(self.inputs) * width
         observed = genomes[:, :n_rows].view(len(genomes), len(self.inputs), width)
+        if self.input_scale is not None:
+            observed = observed / genomes.new_tensor(self.input_scale).unsqueeze(1)
         first = genomes.new_zeros(len(genomes), self.plant.n_state, width)
         first[:, list(self.inputs)] = observed
         return torch.cat((first.flatten(1), genomes[:, n_rows:]), 1)
