@@ -3,6 +3,7 @@
     neuroevo run RECIPE.toml [--seed N] [--out DIR] [--set section.key=value ...]
     neuroevo run RECIPE.toml --seeds 0-9 [--out DIR] [--one-at-a-time]   a seed study, its table
     neuroevo run --resume DIR
+    neuroevo replay RUN_DIR [--episodes N] [--seed S] [--render-frames]   a gymnasium run's best.pt
     torchrun --nproc_per_node=N -m neuroevo run ...   the same, spread over N processes
 """
 import argparse
@@ -35,6 +36,11 @@ def build_parser():
     commands.add_parser("bench", add_help=False,
                         help="rollout throughput, the engine against eager torch and Gymnasium "
                              "(options: neuroevo bench --help)")
+    replay = commands.add_parser("replay", help="play a gymnasium run's best.pt (neuroevo.replay)")
+    replay.add_argument("run_dir", help="the run folder")
+    replay.add_argument("--episodes", type=int, help="episodes to play (default: the run's test episodes)")
+    replay.add_argument("--seed", type=int, help="reset seed (default: the run's test seed)")
+    replay.add_argument("--render-frames", action="store_true", help="save figures/replay_frames.png")
     return parser
 
 
@@ -45,6 +51,9 @@ def main(argv=None):
         from neuroevo.benchmarks import rollouts
         rollouts.main(rest)
         return 0
+    if args.command == "replay":
+        from neuroevo import replay
+        return replay.command(args)
     if rest:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     with distributed.launched():  # under torchrun: the process group, for the whole command

@@ -4,7 +4,8 @@ The run folder holds::
 
     recipe.toml      the resolved recipe (every default written out), what --resume reads
     checkpoint.pt    population, optimizer state, history, best string (written atomically)
-    best.pt          the best controller: genome, fitness, generation, recipe
+    best.pt          the best controller: genome, fitness, generation, recipe (and, for a
+                     stateful task, its merit and policy_state: neuroevo/tasks/__init__.py)
     summary.json     the final figures of merit
     figures/*.png    the experiment's figures (also sent to TensorBoard)
     tensorboard/     scalars each generation and fitness histograms
@@ -130,6 +131,8 @@ class Run:
             self.history, self.evaluations = checkpoint["history"], checkpoint["evaluations"]
             self.best, self.success_generation = checkpoint["best"], checkpoint["success_generation"]
             self.wall_time = checkpoint["wall_time"]
+        if hasattr(setup.task, "start"):  # a stateful task (neuroevo.tasks.gymnasium): its seed, its state
+            setup.task.start(seed, None if checkpoint is None else checkpoint["task"])
 
     @classmethod
     def start(cls, recipe_path, folder, seed=0, overrides=(), shard=True):
@@ -211,9 +214,13 @@ class Run:
         record = {**dataclasses.asdict(stats), "diversity": population_diversity(self.population),
                   **self.setup.task.metrics(genome)}
         self.history.append(record)
-        if self.best is None or stats.best > self.best["fitness"]:
+        task = self.setup.task
+        merit = task.merit(genome) if hasattr(task, "merit") else stats.best  # a raw score behind the fitness
+        if self.best is None or merit > self.best.get("merit", self.best["fitness"]):
             self.best = {"genome": genome, "fitness": stats.best, "generation": generation}
-        solved = getattr(self.setup.task, "solved", None)
+            if hasattr(task, "merit"):  # what the policy needs besides its genome, saved in best.pt
+                self.best.update(merit=merit, policy_state=task.policy_state())
+        solved = getattr(task, "solved", None)
         if self.success_generation is None and solved is not None and solved(genome, stats.best):
             self.success_generation = generation
         if writer is None:
@@ -231,6 +238,7 @@ class Run:
             "history": self.history, "evaluations": self.evaluations, "best": self.best,
             "success_generation": self.success_generation, "seed": self.seed,
             "wall_time": self.wall_time,
+            **({"task": self.setup.task.state_dict()} if hasattr(self.setup.task, "state_dict") else {}),
         }, self.folder / "checkpoint.pt")
 
     def draw_figures(self, writer):
@@ -250,7 +258,8 @@ class Run:
             "task": self.setup.recipe["task"]["name"], "optimizer": self.setup.recipe["optimizer"]["name"],
             "seed": self.seed, "generations": len(self.history), "evaluations": self.evaluations,
             "best_fitness": self.best["fitness"], "best_generation": self.best["generation"],
-            "wall_time_s": round(self.wall_time, 3), **task.summary(genome),
+            "wall_time_s": round(self.wall_time, 3),
+            **(task.summary(genome, self.best["policy_state"]) if "policy_state" in self.best else task.summary(genome)),
         }
         if hasattr(task, "solved"):
             summary["success_generation"] = self.success_generation

@@ -14,7 +14,9 @@ long as its longest balancing controller whatever the batch, and the seeds' long
 seldom coincide, so there it saves little. Each run keeps its own generator, optimizer,
 folder and checkpoints, and a row's rollout does not depend on the other rows of its batch,
 so every run ends exactly as the same seed run alone (tests/test_study.py). Optimizers that must evaluate inside their step (ASAGA judges offspring
-against parents; backpropagation needs the gradient) run their seeds one after another.
+against parents; backpropagation needs the gradient) and tasks with a state of their own per
+run (``neuroevo.tasks.gymnasium``: the run's seed, observation statistics) run their seeds one
+after another.
 
 Under torchrun (``neuroevo.distributed``) rank r runs the seeds ``seeds[r::N]`` of N ranks in
 the same way, writing their folders, and rank 0 gathers the summaries and writes the table.
@@ -122,7 +124,11 @@ def _run_seeds(recipe_path, seeds, folder, overrides, progress, together):
             pending.append(Run.resume(run_folder, shard=False))
         else:
             pending.append(Run.start(recipe_path, run_folder, seed, overrides, shard=False))
-    if pending and together and pending[0].setup.optimizer_cls.accepts_fitness_values:
+    # a stateful task (its own seed and statistics per run: neuroevo.tasks.gymnasium) cannot
+    # serve several runs' populations in one batch
+    batchable = pending and pending[0].setup.optimizer_cls.accepts_fitness_values and \
+        not hasattr(pending[0].setup.task, "state_dict")
+    if together and batchable:
         summaries = run_together(pending, progress)
     else:
         summaries = [run.run(progress=progress) for run in pending]

@@ -17,6 +17,7 @@ TASK_SMALL = {
     "cart_pole": ["task.max_steps=200", "task.figure_steps=20", "run.stop_on_success=false"],
     "arm": ["task.dt=0.01"],
     "system_identification": [],
+    "gymnasium": ["task.max_episode_steps=20", "task.test_episodes=2", "run.stop_on_success=false"],
 }
 
 

@@ -1,0 +1,437 @@
+"""Any Gymnasium environment as a task: evolve a policy that maximizes the episode return.
+
+A generation's population of P policies plays ``episodes`` episodes each in one Gymnasium
+vector env of P x episodes copies (``gymnasium.make_vec``): the env's own vectorized
+implementation where its spec has a ``vector_entry_point`` (CartPole), else ``"sync"`` (a
+``SyncVectorEnv`` of ordinary envs). Copy ``i * episodes + e`` plays episode ``e`` of
+individual ``i``. Sources: Gymnasium's documentation of ``gymnasium.make_vec``, of its vector
+envs and their autoreset modes (https://farama.org/Vector-Autoreset-Mode), and of its spaces.
+
+- **Reset seeds.** Every generation resets the vector env once, ``reset(seed=s)``, with ``s``
+  drawn from ``numpy.random.SeedSequence([run seed, generation])``; a sync vector env seeds copy
+  ``j`` with ``s + j``, a native one draws every copy's start from one generator seeded with
+  ``s``. Fitness is thus a deterministic function of the population, the run's seed and the
+  generation, which the task counts itself and keeps in its state (checkpointed), so a resumed
+  run ends as the uninterrupted one. Every generation meets new start states.
+- **Finished episodes.** Each copy plays one episode: its rewards count until it terminates or
+  is truncated, after that they are masked out (with the default ``NEXT_STEP`` autoreset, the
+  step after the end is the copy's reset, reward 0, and later steps belong to an episode
+  nobody scores). A sync vector env's finished copies are not stepped at all (the task steps
+  its live sub-envs itself); a native vector env steps all copies in one array operation, so
+  there the loop only stops when every copy is done. The loop also stops after
+  ``max_episode_steps``, the cap Gymnasium's ``TimeLimit`` enforces too.
+- **Fitness** is a transform of each individual's mean return, since roulette selection needs
+  non-negative values: ``"shift"``, the return minus the population's smallest (the worst scores
+  0), or ``"ranks"``, the rank divided by P - 1 (ties ordered by row). The raw returns are what
+  is logged (``return_best``, ``return_mean``, ``return_min``) and reported.
+- **The test episodes.** Each generation's fittest also plays ``test_episodes`` episodes reset
+  with ``seed = test_seed``, the same every generation, so its mean test return (``return_test``)
+  compares policies across generations, as neither the transformed fitness nor a training
+  return on that generation's start states can: the run's best policy is the one with the
+  highest test return (``merit``), the run is solved when it reaches ``success_return`` (the
+  spec's ``reward_threshold`` unless the recipe says otherwise), and ``neuroevo replay RUN_DIR``
+  plays these episodes by default (``neuroevo.replay``). They are not counted as training
+  episodes.
+- **Observation normalization** (``normalize_observations``): observations are standardized by
+  running mean and variance over every observation the live copies have seen (Chan et al.'s
+  parallel update) and clipped to +-5 standard deviations. The statistics are frozen for a
+  generation and updated after it, so every individual of a generation sees the same
+  transform; they are in the task state (the checkpoint), and the ones a best policy was
+  evaluated with are saved with it in ``best.pt`` (``policy_state``).
+"""
+import importlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.vector import SyncVectorEnv
+from torch import nn
+
+from neuroevo.analysis.plots import panels
+from neuroevo.controllers import BatchedMLP
+from neuroevo.modules import population_forward
+from neuroevo.recipe import RecipeError
+
+POLICIES = ("mlp", "module")
+TRANSFORMS = ("shift", "ranks")
+OBSERVATION_CLIP = 5.0  # standard deviations; keeps a rare extreme observation from saturating the net
+
+
+def parse_env_kwargs(items):
+    """``["key=value", ...]`` (values read as TOML) to the env's keyword arguments. A list of
+    strings because the run folder's recipe.toml holds scalars and lists only."""
+    kwargs = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise RecipeError(f"task.env_kwargs entries are 'key=value', got {item!r}")
+        try:
+            kwargs[key.strip()] = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            kwargs[key.strip()] = raw.strip()  # a bare word: a string
+    return kwargs
+
+
+def make_vector_env(env_id, num_envs, env_kwargs=None, max_episode_steps=None, **make_kwargs):
+    """``gymnasium.make_vec`` of ``num_envs`` copies, the env's own vectorized implementation
+    where it has one (``max_episode_steps`` None: the spec's); a bad id or keyword is one
+    ``RecipeError`` line."""
+    limit = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    try:
+        spec = gymnasium.spec(env_id)
+        mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
+        return gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode,
+                                  **limit, **(env_kwargs or {}), **make_kwargs)
+    except (gymnasium.error.Error, TypeError, ValueError) as error:
+        raise RecipeError(f"task.env_id {env_id!r}: {error}") from None
+
+
+def observation_size(space):
+    if not isinstance(space, spaces.Box):
+        raise RecipeError(f"unsupported observation space {space}: the policies read a Box")
+    return math.prod(space.shape)
+
+
+@dataclass
+class ActionMap:
+    """A policy's outputs, each in [-1, 1], to actions of ``space``: for ``Discrete(n)`` the
+    argmax of n outputs (plus the space's ``start``); for a ``Box`` one output per entry, clipped
+    to [-1, 1] and scaled affinely onto [low, high] (the bounds must be finite)."""
+
+    space: spaces.Space
+
+    def __post_init__(self):
+        if isinstance(self.space, spaces.Discrete):
+            self.n_outputs = int(self.space.n)
+        elif isinstance(self.space, spaces.Box):
+            if not (np.isfinite(self.space.low).all() and np.isfinite(self.space.high).all()):
+                raise RecipeError(f"unsupported action space {self.space}: a Box needs finite bounds")
+            self.n_outputs = math.prod(self.space.shape)
+        else:
+            raise RecipeError(f"unsupported action space {self.space}: Discrete or Box only")
+
+    def __call__(self, outputs):
+        """``(N, n_outputs)`` numpy outputs to ``N`` actions."""
+        if isinstance(self.space, spaces.Discrete):
+            return outputs.argmax(-1) + int(self.space.start)
+        low, high = self.space.low, self.space.high
+        unit = (np.clip(outputs, -1.0, 1.0).reshape(len(outputs), *self.space.shape) + 1.0) / 2.0
+        return (low + unit * (high - low)).astype(self.space.dtype)
+
+
+class ObservationNormalizer:
+    """Running mean and variance of observations, float64 (Chan, Golub and LeVeque's parallel
+    update), and the standardization they give, clipped to +-``OBSERVATION_CLIP``. With no
+    observation seen yet it is the identity."""
+
+    def __init__(self, size):
+        self.count, self.mean, self.var = 0, np.zeros(size), np.ones(size)
+
+    def update(self, batch):
+        batch = np.asarray(batch, np.float64).reshape(-1, len(self.mean))
+        if not len(batch):
+            return
+        n, mean, var = len(batch), batch.mean(0), batch.var(0)
+        total = self.count + n
+        delta = mean - self.mean
+        m2 = self.var * self.count + var * n + delta ** 2 * self.count * n / total
+        self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, total
+
+    def __call__(self, observations):
+        if self.count == 0:
+            return observations
+        scaled = (observations - self.mean) / np.sqrt(self.var + 1e-8)
+        return np.clip(scaled, -OBSERVATION_CLIP, OBSERVATION_CLIP)
+
+    def copy(self):
+        twin = ObservationNormalizer(len(self.mean))
+        twin.load_state_dict(self.state_dict())
+        return twin
+
+    def state_dict(self):
+        return {"count": self.count, "mean": torch.from_numpy(self.mean.copy()),
+                "var": torch.from_numpy(self.var.copy())}
+
+    def load_state_dict(self, state):
+        self.count = int(state["count"])
+        self.mean, self.var = state["mean"].numpy().copy(), state["var"].numpy().copy()
+
+
+def flat_to_params(module, genomes):
+    """``(P, n_genes)`` genomes as ``{name: (P, *shape)}`` views for ``population_forward``, the
+    parameters of ``module`` laid end to end in ``named_parameters`` order."""
+    params, start = {}, 0
+    for name, parameter in module.named_parameters():
+        params[name] = genomes[:, start:start + parameter.numel()].view(len(genomes), *parameter.shape)
+        start += parameter.numel()
+    return params
+
+
+def policy_outputs(policy, population, observations):
+    """Outputs ``(P, E, n_outputs)`` of every individual for its own ``(P, E, n_obs)``
+    observations: ``policy`` is a `BatchedMLP` (``population`` its ``(P, n_weights)`` genomes)
+    or an ``nn.Module`` (``population`` a `neuroevo.module_population` dict)."""
+    if isinstance(policy, nn.Module):
+        return population_forward(policy, population, observations, shared_input=False)
+    return policy(population, observations)
+
+
+def population_size(population):
+    return len(next(iter(population.values()))) if isinstance(population, dict) else len(population)
+
+
+def step_live(vec, actions, live):
+    """One step of the copies still playing. A ``SyncVectorEnv``'s finished copies are skipped
+    (its sub-envs stepped one by one, as it does itself); other vector envs step every copy."""
+    if not isinstance(vec, SyncVectorEnv):
+        observations, rewards, terminated, truncated, _ = vec.step(actions)
+        return observations, rewards, terminated | truncated
+    n = vec.num_envs
+    observations = np.zeros((n, *vec.single_observation_space.shape), vec.single_observation_space.dtype)
+    rewards, done = np.zeros(n), np.ones(n, bool)
+    for i in np.flatnonzero(live):
+        observations[i], rewards[i], terminated, truncated, _ = vec.envs[i].step(actions[i])
+        done[i] = terminated or truncated
+    return observations, rewards, done
+
+
+def episode_returns(vec, policy, population, episodes, seed, max_steps, normalizer=None, observe=None):
+    """``(P, episodes)`` float64 returns of one episode per copy of ``vec`` (P x episodes copies),
+    reset with ``seed``, at most ``max_steps`` steps. ``normalizer`` maps observations before
+    the policy sees them; ``observe`` is handed the raw observations of the live copies."""
+    size = population_size(population)
+    if vec.num_envs != size * episodes:
+        raise ValueError(f"the vector env has {vec.num_envs} copies, {size} x {episodes} needed")
+    actions_of = ActionMap(vec.single_action_space)
+    observations, _ = vec.reset(seed=seed)
+    returns, live = np.zeros(vec.num_envs), np.ones(vec.num_envs, bool)
+    for _ in range(max_steps):
+        flat = observations.reshape(vec.num_envs, -1).astype(np.float64)
+        if observe is not None:
+            observe(flat[live])
+        inputs = torch.as_tensor(normalizer(flat) if normalizer else flat, dtype=torch.float32)
+        with torch.no_grad():
+            outputs = policy_outputs(policy, population, inputs.view(size, episodes, -1))
+        actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy().astype(np.float64))
+        observations, rewards, done = step_live(vec, actions, live)
+        returns[live] += rewards[live]
+        live &= ~done
+        if not live.any():
+            break
+    return returns.reshape(size, episodes)
+
+
+def generation_seed(run_seed, generation):
+    """The reset seed of a generation's vector env, from the run's seed and the generation."""
+    return int(np.random.SeedSequence([run_seed, generation]).generate_state(1)[0] >> 1)
+
+
+def returns_to_fitness(returns, transform):
+    """(P,) mean returns to non-negative fitness for roulette selection (float64 tensor)."""
+    returns = torch.as_tensor(returns, dtype=torch.float64)
+    if transform == "shift":
+        return returns - returns.min()
+    ranks = torch.empty_like(returns)
+    ranks[torch.argsort(returns, stable=True)] = torch.arange(len(returns), dtype=torch.float64)
+    return ranks / max(len(returns) - 1, 1)
+
+
+class FitnessClosure:
+    """``optimizer.step(closure)`` for a training loop: each call plays ``episodes`` episodes of
+    every individual in ``env`` (a vector env of P x episodes copies), reset with the seed of
+    its call count, and returns the transformed fitness; the raw ``(P,)`` mean returns of the
+    last call are ``last_returns``. ``policy`` and ``population`` as `policy_outputs` takes them."""
+
+    def __init__(self, env, policy, population, *, episodes=1, transform="shift", seed=0,
+                 max_steps=None):
+        if transform not in TRANSFORMS:
+            raise ValueError(f"transform must be one of {TRANSFORMS}, got {transform!r}")
+        self.env, self.policy, self.population = env, policy, population
+        self.episodes, self.transform, self.seed = episodes, transform, seed
+        self.max_steps = max_steps or env.spec.max_episode_steps
+        self.calls, self.last_returns = 0, None
+
+    def __call__(self):
+        returns = episode_returns(self.env, self.policy, self.population, self.episodes,
+                                  generation_seed(self.seed, self.calls), self.max_steps)
+        self.calls += 1
+        self.last_returns = returns.mean(1)
+        return returns_to_fitness(self.last_returns, self.transform)
+
+
+def fitness_closure(env, policy, population, **settings):
+    """(env, policy, population) -> a `FitnessClosure`; ``env`` an env id makes the vector env."""
+    if isinstance(env, str):
+        env = make_vector_env(env, population_size(population) * settings.get("episodes", 1),
+                              max_episode_steps=settings.get("max_steps"))
+    return FitnessClosure(env, policy, population, **settings)
+
+
+@dataclass
+class GymnasiumTask:
+    """Evolve a policy for the Gymnasium env ``env_id`` (see the module docstring).
+
+    ``policy = "mlp"``: the paper's network (`neuroevo.BatchedMLP`, ``hidden`` bipolar-sigmoid
+    units, outputs in [-1, 1]); ``policy = "module"``: the ``nn.Module`` that ``module``
+    (``"package.module:function"``) returns when called with (observation size, action
+    outputs), its parameters laid end to end as the genome. ``max_episode_steps = 0`` and an
+    unset ``success_return`` take the env spec's values (written out in the run's recipe.toml).
+    """
+
+    env_id: str = "CartPole-v1"
+    env_kwargs: list = field(default_factory=list)  # "key=value" strings, values read as TOML
+    episodes: int = 1  # per individual and generation; fitness is their mean return
+    max_episode_steps: int = 0  # 0: the spec's
+    policy: str = "mlp"
+    hidden: int = 16
+    module: str = ""  # "package.module:function", with policy = "module"
+    fitness_transform: str = "shift"
+    normalize_observations: bool = False
+    success_return: float = math.nan  # nan: the spec's reward_threshold
+    test_episodes: int = 10
+    test_seed: int = 1000
+
+    genome = "real"
+    torch_dtype = torch.float32
+
+    def __post_init__(self):
+        for name, allowed in (("policy", POLICIES), ("fitness_transform", TRANSFORMS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.episodes < 1 or self.test_episodes < 1 or self.max_episode_steps < 0:
+            raise ValueError("episodes and test_episodes must be at least 1, max_episode_steps at least 0")
+        self.kwargs = parse_env_kwargs(self.env_kwargs)
+        probe = make_vector_env(self.env_id, 1, self.kwargs)  # checks the id, kwargs and spaces
+        spec = gymnasium.spec(self.env_id)
+        self.max_episode_steps = self.max_episode_steps or spec.max_episode_steps or 0
+        if self.max_episode_steps < 1:
+            raise ValueError(f"{self.env_id} has no max_episode_steps: set task.max_episode_steps")
+        if math.isnan(self.success_return) and spec.reward_threshold is not None:
+            self.success_return = float(spec.reward_threshold)
+        self.n_observations = observation_size(probe.single_observation_space)
+        self.n_outputs = ActionMap(probe.single_action_space).n_outputs
+        probe.close()
+        self.network = self.build_policy()
+        self.n_genes = self.network.n_weights if isinstance(self.network, BatchedMLP) else \
+            sum(p.numel() for p in self.network.parameters())
+        self.start(0)
+        self._envs = {}  # number of copies -> vector env, made once
+
+    def build_policy(self):
+        if self.policy == "mlp":
+            return BatchedMLP(self.n_observations, self.hidden, self.n_outputs)
+        path, _, name = self.module.partition(":")
+        try:
+            factory = getattr(importlib.import_module(path), name)
+        except (ImportError, AttributeError, ValueError):
+            raise ValueError(f"task.module must name a function as 'package.module:function', "
+                             f"got {self.module!r}") from None
+        return factory(self.n_observations, self.n_outputs)
+
+    # The run's hooks (neuroevo/run.py): its seed, the checkpointed state, the best's policy state.
+    def start(self, seed, state=None):
+        """Begin the run of ``seed``, or continue it from a checkpoint's ``state``."""
+        self.seed, self.evaluations, self.episodes_played, self.episodes_to_success = seed, 0, 0, -1
+        self.normalizer = ObservationNormalizer(self.n_observations) if self.normalize_observations else None
+        self.evaluated_with, self.last_returns, self._champion = self.normalizer, None, (None, None)
+        if state is not None:
+            self.evaluations, self.episodes_played = state["evaluations"], state["episodes_played"]
+            self.episodes_to_success = state["episodes_to_success"]
+            if self.normalizer is not None:
+                self.normalizer.load_state_dict(state["normalizer"])
+
+    def state_dict(self):
+        state = {"seed": self.seed, "evaluations": self.evaluations,
+                 "episodes_played": self.episodes_played, "episodes_to_success": self.episodes_to_success}
+        if self.normalizer is not None:
+            state["normalizer"] = self.normalizer.state_dict()
+        return state
+
+    def policy_state(self):
+        """What the last evaluation's policies need besides their genomes to run on their own."""
+        return {} if self.evaluated_with is None else {"normalizer": self.evaluated_with.state_dict()}
+
+    def merit(self, genome):
+        """The generation's fittest's test return, by which the run ranks its best."""
+        return self.champion_return(genome)
+
+    def champion_return(self, genome):
+        """Mean test return of the generation's fittest ``genome``, with the statistics it was
+        evaluated with; played once a generation."""
+        if self._champion[0] != self.evaluations:
+            self._champion = (self.evaluations, float(self.test_return(genome, self.policy_state()).mean()))
+        return self._champion[1]
+
+    def vector_env(self, copies):
+        if copies not in self._envs:
+            self._envs[copies] = make_vector_env(self.env_id, copies, self.kwargs, self.max_episode_steps)
+        return self._envs[copies]
+
+    def population_of(self, genomes):
+        return genomes if isinstance(self.network, BatchedMLP) else flat_to_params(self.network, genomes)
+
+    def play(self, genomes, episodes, seed, normalizer, observe=None):
+        """``(P, episodes)`` returns of ``genomes`` from the reset ``seed``."""
+        vec = self.vector_env(len(genomes) * episodes)
+        return episode_returns(vec, self.network, self.population_of(genomes), episodes, seed,
+                               self.max_episode_steps, normalizer, observe)
+
+    def fitness(self, population):
+        frozen = None if self.normalizer is None else self.normalizer.copy()
+        seen = []
+        returns = self.play(population, self.episodes, generation_seed(self.seed, self.evaluations),
+                            frozen, seen.append if frozen is not None else None)
+        for batch in seen:  # after the generation: every individual saw the same statistics
+            self.normalizer.update(batch)
+        self.evaluations += 1
+        self.episodes_played += returns.size
+        self.evaluated_with, self.last_returns = frozen, returns.mean(1)
+        return returns_to_fitness(self.last_returns, self.fitness_transform)
+
+    def normalizer_of(self, policy_state):
+        """The observation normalizer a saved ``policy_state`` holds, None without one."""
+        if not policy_state or "normalizer" not in policy_state:
+            return None
+        normalizer = ObservationNormalizer(self.n_observations)
+        normalizer.load_state_dict(policy_state["normalizer"])
+        return normalizer
+
+    def test_return(self, genome, policy_state=None, episodes=None, seed=None):
+        """Mean return of ``genome`` over ``episodes`` (default ``test_episodes``) episodes reset
+        with ``seed`` (default ``test_seed``), with the normalizer of ``policy_state``."""
+        returns = self.play(genome.unsqueeze(0), episodes or self.test_episodes,
+                            self.test_seed if seed is None else seed, self.normalizer_of(policy_state))
+        return returns[0]
+
+    def solved(self, genome, best_fitness):
+        """The generation's fittest reaches ``success_return`` over the test episodes."""
+        if math.isnan(self.success_return) or self.champion_return(genome) < self.success_return:
+            return False
+        self.episodes_to_success = self.episodes_played
+        return True
+
+    def metrics(self, genome):
+        returns = self.last_returns
+        return {"return_best": float(returns.max()), "return_mean": float(returns.mean()),
+                "return_min": float(returns.min()), "return_test": self.champion_return(genome)}
+
+    def figures(self, genome, history):
+        generations = [h["generation"] for h in history]
+        lines = [(name, [h[f"return_{name}"] for h in history], "-") for name in ("best", "mean", "min")]
+        lines.append(("fittest's test", [h["return_test"] for h in history], "k--"))
+        if not math.isnan(self.success_return):
+            lines.append(("success", [self.success_return] * len(history), ":"))
+        return {"returns": panels(generations, [("episode return", lines)], xlabel="generation",
+                                  title=f"{self.env_id}: training and test returns")}
+
+    def summary(self, genome, policy_state=None):
+        summary = {"test_return": float(self.test_return(genome, policy_state).mean()),
+                   "test_episodes": self.test_episodes, "test_seed": self.test_seed}
+        if not math.isnan(self.success_return):
+            summary["success_return"] = self.success_return
+            summary["episodes_to_success"] = self.episodes_to_success if self.episodes_to_success >= 0 else None
+        return summary
