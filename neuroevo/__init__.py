@@ -10,10 +10,11 @@ from neuroevo.modules import load_individual, module_population, population_forw
 from neuroevo.optim import (OPTIMIZERS, ASAGAOptimizer, BackpropOptimizer, CMAESOptimizer,
                             GenerationStats, GeneticOptimizer, MGAOptimizer, PopulationOptimizer,
                             PyCMAOptimizer, RandomSearchOptimizer, SGAOptimizer, SNESOptimizer)
+from neuroevo.tasks.gymnasium import fitness_closure
 
 __all__ = [
     "ASAGAOptimizer", "BackpropOptimizer", "BatchedMLP", "BinaryEncoding", "BinaryField",
     "CMAESOptimizer", "GenerationStats", "GeneticOptimizer", "MGAOptimizer", "OPTIMIZERS",
     "PopulationOptimizer", "PyCMAOptimizer", "RandomSearchOptimizer", "SNESOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
-    "load_individual", "module_population", "population_forward", "real_population",
+    "fitness_closure", "load_individual", "module_population", "population_forward", "real_population",
 ]

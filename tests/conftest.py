@@ -27,3 +27,25 @@ def same_end():
 def outcome():
     """`run_outcome`: what a run folder ended with."""
     return run_outcome
+
+
+class Killed(Exception):
+    """A run's process dying in the middle of a generation."""
+
+
+@pytest.fixture
+def kill_in_generation(monkeypatch):
+    """``kill(run, n)``: the ``n``-th fitness evaluation of ``run``'s task (counted from 1)
+    raises `Killed`, as if the process died there; returns the exception class to expect."""
+    def kill(run, n):
+        fitness, calls = run.setup.task.fitness, []
+
+        def dies(population):
+            calls.append(1)
+            if len(calls) == n:
+                raise Killed
+            return fitness(population)
+
+        monkeypatch.setattr(run.setup.task, "fitness", dies)
+        return Killed
+    return kill

@@ -2,6 +2,8 @@
 Gymnasium loop, discrete and box actions, observation statistics saved and restored, resume
 exactness, replay of best.pt, and bad recipes as one clear line."""
 import json
+import re
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -150,24 +152,13 @@ def test_replay_command_plays_other_seeds_and_renders_frames(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == f"neuroevo: error: nothing to replay: no best.pt in {tmp_path / 'nothing'}"
 
 
-class Killed(Exception):
-    pass
-
-
-def test_resume_ends_exactly_like_an_uninterrupted_run(tmp_path, monkeypatch, same_end):
-    path = recipe(tmp_path)
+def test_resume_ends_exactly_like_an_uninterrupted_run(tmp_path, kill_in_generation, same_end):
+    """Killed in generation 4 of 4, resumed from generation 2's checkpoint: the reset seeds
+    (the generation count) and the observation statistics come back from the checkpoint."""
+    path = recipe(tmp_path, "Pendulum-v1", 50)
     Run.start(path, tmp_path / "straight", seed=2).run(progress=False)
     victim = Run.start(path, tmp_path / "killed", seed=2)
-    fitness, calls = victim.setup.task.fitness, []
-
-    def dies_in_generation_4(population):
-        calls.append(1)
-        if len(calls) == 4:
-            raise Killed
-        return fitness(population)
-
-    monkeypatch.setattr(victim.setup.task, "fitness", dies_in_generation_4)
-    with pytest.raises(Killed):
+    with pytest.raises(kill_in_generation(victim, 4)):
         victim.run(progress=False)
     assert cli.main(["run", "--resume", str(tmp_path / "killed"), "--quiet"]) == 0
     same_end(tmp_path / "killed", tmp_path / "straight")
@@ -222,3 +213,13 @@ def test_a_torch_module_policy_through_module_population(tmp_path, monkeypatch):
         env.reset(seed=seed)
         total.append(sum(env.step(np.array([torque], np.float32))[1] for _ in range(20)))
     np.testing.assert_allclose(task.last_returns, total, rtol=1e-12)
+
+
+def test_the_readme_example_runs_as_printed():
+    """The README's "Gymnasium environments" loop, cut to 2 generations."""
+    text = (Path(__file__).parent.parent / "README.md").read_text()
+    code = re.search(r"## Gymnasium environments.*?```python\n(.*?)```", text, re.S).group(1)
+    assert "range(15)" in code
+    namespace = {}
+    exec(compile(code.replace("range(15)", "range(2)").replace("print(", "_ = ("), "README.md", "exec"), namespace)
+    assert namespace["closure"].calls == 2 and namespace["closure"].last_returns.shape == (50,)

@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow  # a kernel and a small study per notebook
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 NAMES = ["00_quickstart", "01_system_identification", "02_cart_pole", "03_robot_arm_mga_vs_bp",
-         "04_what_mga_changes"]
+         "04_what_mga_changes", "05_gymnasium"]
 # A last cell appended to each notebook prints these values of its namespace as JSON.
 PROBES = {
     "00_quickstart": "{'first': history[0].best, 'last': history[-1].best, 'runs': str(LOG_DIR.parent)}",
@@ -31,6 +31,9 @@ PROBES = {
         "{'runs': str(RUNS), 'conditions': len(studies),"
         " 'capped': {label: sum(h['n_capped'] for r in rs for h in r['history']) for label, rs in ablation.items()},"
         " 'pm': {label: sorted({h['pm'] for r in rs for h in r['history']}) for label, rs in ablation.items()}}"),
+    "05_gymnasium": (
+        "{'runs': str(RUNS), 'by_hand': len(returns), 'seeds': [r['summary']['seed'] for r in runs],"
+        " 'replayed': played['mean_return'], 'reported': runs[0]['summary']['test_return']}"),
 }
 
 
@@ -54,7 +57,7 @@ def images(cells):
                for output in cell.outputs)
 
 
-def test_the_notebooks_are_the_numbered_five():
+def test_the_notebooks_are_the_numbered_six():
     assert sorted(path.stem for path in NOTEBOOKS.glob("*.ipynb")) == NAMES
 
 
@@ -102,3 +105,10 @@ def test_the_ablation_switches_each_rule_off(monkeypatch):
     assert len(pm["both (the recipe)"]) > 1 and len(pm["adaptive pm only"]) > 1
     assert probe["conditions"] == 4  # the recipe and 3 ablations: the small budget's sweeps reuse them
     assert images(cells) >= 4
+
+
+def test_gymnasium_notebook_evolves_by_hand_and_from_the_recipe_and_replays(monkeypatch):
+    cells, probe = execute("05_gymnasium", monkeypatch)
+    assert probe["by_hand"] == 3 and probe["seeds"] == [0, 1]
+    assert probe["replayed"] == probe["reported"]
+    assert images(cells) >= 3

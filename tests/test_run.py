@@ -53,28 +53,14 @@ def test_the_single_pole_recipe_solves_the_paper_task_quickly(tmp_path):
     assert summary["generations"] == summary["success_generation"] + 1  # stopped on success
 
 
-class Killed(Exception):
-    pass
-
-
-def test_resume_after_a_kill_ends_exactly_like_an_uninterrupted_run(tmp_path, monkeypatch):
+def test_resume_after_a_kill_ends_exactly_like_an_uninterrupted_run(tmp_path, kill_in_generation):
     recipe = RECIPES / "sysid_mga.toml"
     overrides = ["run.generations=9", "run.checkpoint_every=3"]
     straight = Run.start(recipe, tmp_path / "straight", seed=4, overrides=overrides)
     expected = straight.run(progress=False)
 
     victim = Run.start(recipe, tmp_path / "killed", seed=4, overrides=overrides)
-    fitness = victim.setup.task.fitness
-    calls = []
-
-    def dies_in_generation_8(population):
-        calls.append(1)
-        if len(calls) == 8:
-            raise Killed
-        return fitness(population)
-
-    monkeypatch.setattr(victim.setup.task, "fitness", dies_in_generation_8)
-    with pytest.raises(Killed):
+    with pytest.raises(kill_in_generation(victim, 8)):
         victim.run(progress=False)
     assert len(torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=True)["history"]) == 6
     assert cli.main(["run", "--resume", str(tmp_path / "killed"), "--quiet"]) == 0
