@@ -6,6 +6,7 @@ default the replay plays the run's test episodes (``task.test_episodes`` reset w
 ``task.test_seed``), so its mean return is the ``test_return`` of the run's summary.json.
 """
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -49,6 +50,7 @@ def replay(run_dir, episodes=None, seed=None, frames=False):
 def save_frame_strip(task, best, seed, folder):
     """Render the policy's episode from ``seed`` (one copy, ``render_mode="rgb_array"``) and save
     ``STRIP_FRAMES`` evenly spaced frames side by side as ``replay_frames.png``."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # off-screen frames: pygame needs no display
     vec = make_vector_env(task.env_id, 1, task.kwargs, task.max_episode_steps, render_mode="rgb_array")
     images = []  # the frame before each step, rendered when the policy observes it
     episode_returns(vec, task.network, task.population_of(best["genome"].unsqueeze(0)), 1, seed,

@@ -48,11 +48,12 @@ def recipe(tmp_path, env_id="Acrobot-v1", steps=30, normalize="true"):
 
 
 def hand_written_returns(env_id, genomes, episodes, seed, steps, to_action):
-    """The loop a user would write: make_vec, reset with the seed, step, sum the rewards of
-    each copy until its episode ends."""
-    mode = "vector_entry_point" if gymnasium.spec(env_id).vector_entry_point else "sync"
-    env = gymnasium.make_vec(env_id, num_envs=len(genomes) * episodes, vectorization_mode=mode,
-                             max_episode_steps=steps)
+    """The loop a user would write: make_vec, reset (a native env with the seed, a sync env's
+    copies with seed + episode index), step, sum the rewards of each copy until its episode ends."""
+    native = gymnasium.spec(env_id).vector_entry_point is not None
+    env = gymnasium.make_vec(env_id, num_envs=len(genomes) * episodes, max_episode_steps=steps,
+                             vectorization_mode="vector_entry_point" if native else "sync")
+    seed = seed if native else [seed + e for _ in genomes for e in range(episodes)]
     n_inputs = env.single_observation_space.shape[0]
     net = BatchedMLP(n_inputs, 4, (genomes.shape[1] - (n_inputs + 1) * 4) // 5)  # 4 hidden + bias
     obs, _ = env.reset(seed=seed)
@@ -209,8 +210,8 @@ def test_a_torch_module_policy_through_module_population(tmp_path, monkeypatch):
     task.fitness(genomes)
     env = gymnasium.make("Pendulum-v1", max_episode_steps=20)
     total = []
-    for torque, seed in ((0.0, generation_seed(0, 0)), (2.0, generation_seed(0, 0) + 1)):
-        env.reset(seed=seed)
+    for torque in (0.0, 2.0):  # both from the same start state (common random numbers)
+        env.reset(seed=generation_seed(0, 0))
         total.append(sum(env.step(np.array([torque], np.float32))[1] for _ in range(20)))
     np.testing.assert_allclose(task.last_returns, total, rtol=1e-12)
 

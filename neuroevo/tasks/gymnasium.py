@@ -7,12 +7,16 @@ implementation where its spec has a ``vector_entry_point`` (CartPole), else ``"s
 individual ``i``. Sources: Gymnasium's documentation of ``gymnasium.make_vec``, of its vector
 envs and their autoreset modes (https://farama.org/Vector-Autoreset-Mode), and of its spaces.
 
-- **Reset seeds.** Every generation resets the vector env once, ``reset(seed=s)``, with ``s``
-  drawn from ``numpy.random.SeedSequence([run seed, generation])``; a sync vector env seeds copy
-  ``j`` with ``s + j``, a native one draws every copy's start from one generator seeded with
-  ``s``. Fitness is thus a deterministic function of the population, the run's seed and the
-  generation, which the task counts itself and keeps in its state (checkpointed), so a resumed
-  run ends as the uninterrupted one. Every generation meets new start states.
+- **Reset seeds.** Every generation resets the vector env once, with a seed ``s`` drawn from
+  ``numpy.random.SeedSequence([run seed, generation])``. A sync vector env takes a seed per
+  copy: episode ``e`` of every individual is reset with ``s + e``, so the individuals of a
+  generation meet the same start states (common random numbers: selection compares policies,
+  not luck) and an individual's returns do not depend on its row. A native vector env takes
+  one seed, ``reset(seed=s)``, and draws every copy's start from one generator, so there copy
+  ``j`` gets the ``j``-th draw. Fitness is thus a deterministic function of the population, the
+  run's seed and the generation, which the task counts itself and keeps in its state
+  (checkpointed), so a resumed run ends as the uninterrupted one. Every generation meets new
+  start states.
 - **Finished episodes.** Each copy plays one episode: its rewards count until it terminates or
   is truncated, after that they are masked out (with the default ``NEXT_STEP`` autoreset, the
   step after the end is the copy's reset, reward 0, and later steps belong to an episode
@@ -207,13 +211,13 @@ def episode_returns(vec, policy, population, episodes, seed, max_steps, normaliz
     if vec.num_envs != size * episodes:
         raise ValueError(f"the vector env has {vec.num_envs} copies, {size} x {episodes} needed")
     actions_of = ActionMap(vec.single_action_space)
-    observations, _ = vec.reset(seed=seed)
+    observations, _ = vec.reset(seed=reset_seeds(vec, seed, size, episodes))
     returns, live = np.zeros(vec.num_envs), np.ones(vec.num_envs, bool)
     for _ in range(max_steps):
-        flat = observations.reshape(vec.num_envs, -1).astype(np.float64)
+        flat = observations.reshape(vec.num_envs, -1)
         if observe is not None:
             observe(flat[live])
-        inputs = torch.as_tensor(normalizer(flat) if normalizer else flat, dtype=torch.float32)
+        inputs = torch.as_tensor(normalizer(flat.astype(np.float64)) if normalizer else flat, dtype=torch.float32)
         with torch.no_grad():
             outputs = policy_outputs(policy, population, inputs.view(size, episodes, -1))
         actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy().astype(np.float64))
@@ -223,6 +227,15 @@ def episode_returns(vec, policy, population, episodes, seed, max_steps, normaliz
         if not live.any():
             break
     return returns.reshape(size, episodes)
+
+
+def reset_seeds(vec, seed, size, episodes):
+    """A sync vector env's copies get one seed each: ``seed + e`` for episode ``e`` of every
+    individual, so that all individuals meet the same start states (common random numbers);
+    a native vector env takes one seed for all its copies."""
+    if not isinstance(vec, SyncVectorEnv):
+        return seed
+    return [seed + e for _ in range(size) for e in range(episodes)]
 
 
 def generation_seed(run_seed, generation):
