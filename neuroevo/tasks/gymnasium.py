@@ -266,6 +266,8 @@ class FitnessClosure:
         self.env, self.policy, self.population = env, policy, population
         self.episodes, self.transform, self.seed = episodes, transform, seed
         self.max_steps = max_steps or env.spec.max_episode_steps
+        if not self.max_steps:
+            raise ValueError(f"{env.spec.id} has no max_episode_steps: pass max_steps")
         self.calls, self.last_returns = 0, None
 
     def __call__(self):
