@@ -3,6 +3,8 @@ Gymnasium loop, discrete and box actions, observation statistics saved and resto
 exactness, replay of best.pt, and bad recipes as one clear line."""
 import json
 import re
+import sys
+import types
 from pathlib import Path
 
 import gymnasium
@@ -198,10 +200,9 @@ def test_the_fitness_closure_drives_mga_in_a_training_loop():
 
 def test_a_torch_module_policy_through_module_population(tmp_path, monkeypatch):
     """policy = "module": the genome is the module's parameters end to end."""
-    import types
     factory = types.ModuleType("my_policies")
     factory.small = lambda n_obs, n_out: nn.Sequential(nn.Linear(n_obs, 3), nn.Tanh(), nn.Linear(3, n_out))
-    monkeypatch.setitem(__import__("sys").modules, "my_policies", factory)
+    monkeypatch.setitem(sys.modules, "my_policies", factory)
     task = GymnasiumTask(env_id="Pendulum-v1", policy="module", module="my_policies:small", max_episode_steps=20)
     assert task.n_genes == 3 * 3 + 3 + 3 * 1 + 1
     task.start(seed=0)
