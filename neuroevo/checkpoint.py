@@ -25,7 +25,8 @@ RESUMABLE = ("run.generations", "run.checkpoint_every")
 FIELDS = {"population": torch.Tensor, "optimizer": dict, "history": list, "evaluations": int,
           "best": (dict, type(None)), "success_generation": (int, type(None)), "seed": int,
           "wall_time": (float, int)}
-RECIPE_FIELDS = {"recipe": dict, "fingerprint": str}
+# absent from checkpoints written before fingerprints; "task": a stateful task's state (gymnasium)
+OPTIONAL_FIELDS = {"recipe": dict, "fingerprint": str, "task": dict}
 FIX = "restore checkpoint.pt from a copy, or start the run again with another --out"
 
 
@@ -85,12 +86,12 @@ def _check_fields(payload, path):
     if not isinstance(payload, dict):
         raise CheckpointError(f"{path} holds a {type(payload).__name__}, not a neuroevo checkpoint; {FIX}")
     missing = [key for key in FIELDS if key not in payload]
-    unknown = [key for key in payload if key not in FIELDS and key not in RECIPE_FIELDS]
+    unknown = [key for key in payload if key not in FIELDS and key not in OPTIONAL_FIELDS]
     if missing or unknown:
         what = "; ".join(part for part in (missing and f"missing {', '.join(map(str, missing))}",
                                            unknown and f"unknown {', '.join(map(str, unknown))}") if part)
         raise CheckpointError(f"{path} is not a neuroevo checkpoint ({what}); {FIX}")
-    for key, kinds in {**FIELDS, **RECIPE_FIELDS}.items():
+    for key, kinds in {**FIELDS, **OPTIONAL_FIELDS}.items():
         if key in payload and not _is_kind(payload[key], kinds):
             raise CheckpointError(f"{path}: its {key} is a {type(payload[key]).__name__}, "
                                   f"not what neuroevo writes; {FIX}")
@@ -124,8 +125,10 @@ def _check_counts(payload, path):
 def _check_best(best, shape, dtype, path):
     if best is None:
         return
-    if set(best) != {"genome", "fitness", "generation"} or not _is_kind(best["fitness"], (float, int)) \
-            or not math.isfinite(best["fitness"]):
+    # a stateful task's best also carries its merit and policy state (neuroevo/tasks/__init__.py)
+    keys = set(best)
+    if keys not in ({"genome", "fitness", "generation"}, {"genome", "fitness", "generation", "merit", "policy_state"}) \
+            or not _is_kind(best["fitness"], (float, int)) or not math.isfinite(best["fitness"]):
         raise CheckpointError(f"{path}: its best controller record is not neuroevo's; {FIX}")
     _check_tensor("best genome", best["genome"], shape[1:], dtype, path)
 

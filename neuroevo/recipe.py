@@ -55,7 +55,8 @@ class SettingError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class Allowed:
     """The values a setting accepts besides its type: an interval for numbers (every number
-    must be finite), ``choices`` for anything, ``length`` for lists, ``optional`` for None."""
+    must be finite), ``choices`` for anything, ``length`` and ``item`` (their entries' type:
+    numbers by default) for lists, ``optional`` for None."""
 
     lo: float = -math.inf
     hi: float = math.inf
@@ -64,6 +65,7 @@ class Allowed:
     unit: str = ""
     choices: tuple = None
     length: int = None
+    item: type = float
     optional: bool = False
 
     def describe(self, kind):
@@ -115,8 +117,9 @@ def _checked_value(key, value, kind, allowed):
         return _checked_scalar(key, value, kind, allowed)
     if not isinstance(value, (list, tuple)) or allowed.length not in (None, len(value)):
         count = "" if allowed.length is None else f"{allowed.length} "
-        raise SettingError(key, f"must be a list of {count}numbers, got {value!r}")
-    return [_checked_scalar(key, item, float, allowed) for item in value]
+        entries = "numbers" if allowed.item is float else "strings"
+        raise SettingError(key, f"must be a list of {count}{entries}, got {value!r}")
+    return [_checked_scalar(key, item, allowed.item, allowed) for item in value]
 
 
 def check_settings(settings):

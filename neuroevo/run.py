@@ -4,8 +4,10 @@ The run folder holds::
 
     recipe.toml      the resolved recipe (every default written out), what --resume reads
     checkpoint.pt    population, optimizer state, history, best string, the recipe and its
-                     fingerprint (written atomically; checked before use, ``neuroevo.checkpoint``)
-    best.pt          the best controller: genome, fitness, generation, recipe
+                     fingerprint, a stateful task's state (written atomically; checked before
+                     use, ``neuroevo.checkpoint``)
+    best.pt          the best controller: genome, fitness, generation, recipe (and, for a
+                     stateful task, its merit and policy_state: neuroevo/tasks/__init__.py)
     summary.json     the final figures of merit, strict JSON: a non-finite one is null and named
                      in ``non_finite``; ``diverged`` when every controller failed (``Run.diverged``)
     figures/*.png    the experiment's figures (also sent to TensorBoard)
@@ -119,9 +121,10 @@ def resolve(recipe):
         "population": dataclasses.asdict(population),
         "run": dataclasses.asdict(run),
         "optimizer": {"name": recipe["optimizer"]["name"],
-                      **{k: list(v) if isinstance(v, tuple) else v for k, v in kwargs.items() if v is not None}},
+                      **{k: list(v) if isinstance(v, tuple) else v for k, v in kwargs.items()}},
     }
-    resolved["population"] = {k: v for k, v in resolved["population"].items() if v is not None}
+    # TOML has no null: a setting left at None is left out, and reading it back gives None again
+    resolved = {section: {k: v for k, v in table.items() if v is not None} for section, table in resolved.items()}
     setup = Setup(resolved, task, population, run, optimizer_cls, kwargs)
     if population.size * task.n_genes > MAX_POPULATION_GENES:
         raise RecipeError(f"population.size = {population.size} strings of {task.n_genes} genes is "
@@ -198,6 +201,8 @@ class Run:
             self.history, self.evaluations = checkpoint["history"], checkpoint["evaluations"]
             self.best, self.success_generation = checkpoint["best"], checkpoint["success_generation"]
             self.wall_time = float(checkpoint["wall_time"])
+        if hasattr(setup.task, "start"):  # a stateful task (neuroevo.tasks.gymnasium): its seed, its state
+            setup.task.start(seed, None if checkpoint is None else checkpoint.get("task"))
 
     @property
     def checkpoint_path(self):
@@ -307,9 +312,13 @@ class Run:
         record = {**dataclasses.asdict(stats), "diversity": population_diversity(self.population),
                   **self.setup.task.metrics(genome)}
         self.history.append(record)
-        if self.best is None or stats.best > self.best["fitness"]:
+        task = self.setup.task
+        merit = task.merit(genome) if hasattr(task, "merit") else stats.best  # a raw score behind the fitness
+        if self.best is None or merit > self.best.get("merit", self.best["fitness"]):
             self.best = {"genome": genome, "fitness": stats.best, "generation": generation}
-        solved = getattr(self.setup.task, "solved", None)
+            if hasattr(task, "merit"):  # what the policy needs besides its genome, saved in best.pt
+                self.best.update(merit=merit, policy_state=task.policy_state())
+        solved = getattr(task, "solved", None)
         if self.success_generation is None and solved is not None and solved(genome, stats.best):
             self.success_generation = generation
         if writer is None:
@@ -328,12 +337,17 @@ class Run:
             "success_generation": self.success_generation, "seed": self.seed,
             "wall_time": self.wall_time, "recipe": self.setup.recipe,
             "fingerprint": checkpoints.fingerprint(self.setup.recipe),
+            **({"task": self.setup.task.state_dict()} if hasattr(self.setup.task, "state_dict") else {}),
         }, self.checkpoint_path)
 
     @property
     def diverged(self):
         """Whether every controller of every generation failed: the run's best fitness is 0,
-        the score each task gives a controller that fails at once or diverges."""
+        the score each task gives a controller that fails at once or diverges. A stateful
+        task's fitness is relative to its generation (0 for all when all score alike), so
+        there its merit, a raw score, decides: not finite."""
+        if "merit" in self.best:
+            return not math.isfinite(self.best["merit"])
         return self.best["fitness"] == 0
 
     def draw_figures(self, writer):
@@ -353,7 +367,8 @@ class Run:
             "task": self.setup.recipe["task"]["name"], "optimizer": self.setup.recipe["optimizer"]["name"],
             "seed": self.seed, "generations": len(self.history), "evaluations": self.evaluations,
             "best_fitness": self.best["fitness"], "best_generation": self.best["generation"],
-            "wall_time_s": round(self.wall_time, 3), **task.summary(genome),
+            "wall_time_s": round(self.wall_time, 3),
+            **(task.summary(genome, self.best["policy_state"]) if "policy_state" in self.best else task.summary(genome)),
         }
         if hasattr(task, "solved"):
             summary["success_generation"] = self.success_generation

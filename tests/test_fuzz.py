@@ -51,6 +51,11 @@ HUGE_IS_VALID = {"1e308", "2**64", "10**30"}
 VALID = {**{key: {"zero"} for key in ZERO_IS_VALID},
          "task.black_box": {"true", "false"}, "run.stop_on_success": {"true", "false"},
          "run.figures": {"true", "false"},
+         # the Gymnasium task: no kwargs; the spec's step limit; a module read only with
+         # policy = "module"; any return as the threshold to reach
+         "task.env_kwargs": {"empty list"}, "task.max_episode_steps": {"zero"},
+         "task.module": {"string", "empty string"}, "task.normalize_observations": {"true", "false"},
+         "task.success_return": HUGE_IS_VALID | {"-1e308", "-1", "zero"}, "task.test_seed": {"zero"},
          "optimizer.k": HUGE_IS_VALID, "optimizer.t0": HUGE_IS_VALID, "optimizer.eps": HUGE_IS_VALID}
 BINARY_GENOMES_VALID = {"optimizer.mutation_scale": HUGE_IS_VALID}
 
