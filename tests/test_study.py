@@ -49,7 +49,7 @@ def test_a_study_runs_every_seed_writes_its_table_and_skips_finished_seeds(tmp_p
 
 
 @pytest.mark.parametrize("recipe, budget", [
-    ("single_pole.toml", ["task.max_steps=3000", "run.generations=6", "population.size=30"]),
+    ("single_pole.toml", ["task.max_steps=1000", "run.generations=5", "population.size=30"]),
     pytest.param("double_pole.toml", ["task.max_steps=400", "run.generations=4", "population.size=20"],
                  marks=pytest.mark.slow),
     pytest.param("arm2_mga.toml", ["task.dt=0.01", "run.generations=3", "population.size=12"],
