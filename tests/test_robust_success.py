@@ -46,18 +46,19 @@ def test_a_marginal_success_is_refused_and_a_robust_one_kept():
     assert not robust.solved(stabilizer(), 1999.0)  # the nominal start must pass first
 
 
-@pytest.mark.slow  # eager rollouts of about 9,200 and 1,100 actions
 def test_the_float32_champion_that_passed_by_rounding_luck_is_refused():
     """A real marginal success: the champion with which seed 0 of
     recipes/double_pole_standard.toml (float32, fused rollout) passed the literature's test,
     balancing all 100,000 actions from the start state (in float32, eager as fused). Measured,
     not repeated here for their cost: in float64 it balances 27,599 actions from the start
-    state. Here: moved by 1e-6 rad it falls, in float32 and in float64."""
+    state, and from the four robust starts of +-0.5e-6 and +-1e-6 rad it falls within 276 to
+    50,049 actions (float32) and 1,090 to 51,947 (float64). Here the quickest falls: one start
+    moved by 0.5e-6 rad in float32 (276 actions), by 1e-6 rad in float64 (1,090)."""
     saved = torch.load(DATA / "marginal_double_pole_champion.pt", weights_only=True)
     settings = dict(saved["task"], rollout="eager", figure_steps=10)
     genome = saved["genome"]
     literature = float(settings["max_steps"])  # the fitness its run recorded
     assert CartPoleTask(**settings).solved(genome, literature)
-    for dtype in ("float32", "float64"):
-        robust = CartPoleTask(**dict(settings, dtype=dtype, robust_starts=1))
+    for dtype, move in (("float32", 5e-7), ("float64", 1e-6)):
+        robust = CartPoleTask(**dict(settings, dtype=dtype, robust_starts=1, robust_perturbation=move))
         assert not robust.solved(genome.to(robust.torch_dtype), literature)
