@@ -33,19 +33,24 @@ class Killed(Exception):
     """A run's process dying in the middle of a generation."""
 
 
+def die_in_evaluation(run, n, patch):
+    """Make the ``n``-th fitness evaluation of ``run``'s task (counted from 1) raise `Killed`,
+    as if the process died there (``patch``: a pytest monkeypatch)."""
+    fitness, calls = run.setup.task.fitness, []
+
+    def dies(population):
+        calls.append(1)
+        if len(calls) == n:
+            raise Killed
+        return fitness(population)
+
+    patch.setattr(run.setup.task, "fitness", dies)
+
+
 @pytest.fixture
 def kill_in_generation(monkeypatch):
-    """``kill(run, n)``: the ``n``-th fitness evaluation of ``run``'s task (counted from 1)
-    raises `Killed`, as if the process died there; returns the exception class to expect."""
+    """``kill(run, n)``: `die_in_evaluation`; returns the exception class to expect."""
     def kill(run, n):
-        fitness, calls = run.setup.task.fitness, []
-
-        def dies(population):
-            calls.append(1)
-            if len(calls) == n:
-                raise Killed
-            return fitness(population)
-
-        monkeypatch.setattr(run.setup.task, "fitness", dies)
+        die_in_evaluation(run, n, monkeypatch)
         return Killed
     return kill

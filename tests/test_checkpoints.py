@@ -14,6 +14,7 @@ import torch
 from neuroevo import checkpoint as checkpoints
 from neuroevo import cli
 from neuroevo.run import Run
+from conftest import Killed, die_in_evaluation
 
 RECIPES = Path(__file__).parent.parent / "recipes"
 SMALL = ["run.generations=2", "run.checkpoint_every=1", "population.size=10"]
@@ -220,10 +221,6 @@ KILL_RECIPE = RECIPES / "sysid_mga.toml"
 KILL_BUDGET = ["run.generations=9", "run.checkpoint_every=3", "population.size=12"]
 
 
-class Killed(Exception):
-    pass
-
-
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     folder = tmp_path_factory.mktemp("straight") / "run"
@@ -233,16 +230,7 @@ def uninterrupted(tmp_path_factory):
 
 def kill_in_generation(n):
     """Die in the n-th fitness evaluation (generation n - 1), between checkpoint writes."""
-    def arm(run, monkeypatch):
-        fitness, calls = run.setup.task.fitness, []
-
-        def dies(population):
-            calls.append(1)
-            if len(calls) == n:
-                raise Killed
-            return fitness(population)
-        monkeypatch.setattr(run.setup.task, "fitness", dies)
-    return arm
+    return lambda run, patch: die_in_evaluation(run, n, patch)
 
 
 def kill_during_write(n):

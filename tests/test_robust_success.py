@@ -3,7 +3,6 @@ whose first pole is moved by at most robust_perturbation, so that a success rest
 trajectory's rounding does not count."""
 from pathlib import Path
 
-import pytest
 import torch
 
 from neuroevo.tasks.cart_pole import CartPoleTask
