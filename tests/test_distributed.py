@@ -19,9 +19,9 @@ pytestmark = pytest.mark.slow  # torchrun launches
 RECIPES = Path(__file__).parent.parent / "recipes"
 FAULT = Path(__file__).parent / "distributed_fault.py"
 SINGLE_POLE = [str(RECIPES / "single_pole.toml"), "--quiet", *sum((["--set", s] for s in (
-    "task.max_steps=2000", "run.figures=false", "population.size=21", "run.generations=5")), [])]
+    "task.max_steps=2000", "task.figure_steps=20", "population.size=21", "run.generations=5")), [])]
 ASAGA = [str(RECIPES / "sysid_asaga.toml"), "--quiet", *sum((["--set", s] for s in (
-    "population.size=21", "run.checkpoint_every=1", "run.figures=false")), [])]
+    "population.size=21", "run.checkpoint_every=1")), [])]
 
 
 def torchrun(*args):
