@@ -56,6 +56,9 @@ def launched():
     dist.init_process_group(backend)
     try:
         yield
+        # leave together: a rank tearing gloo down while its peer still uses the connection
+        # can abort the peer ("terminate called without an active exception")
+        dist.barrier()
     finally:
         dist.destroy_process_group()
 
