@@ -5,13 +5,49 @@ one hidden layer plus a bias node, and an output layer; bias nodes are set to 1.
 uses the bipolar sigmoid of eq. (15); the output is scaled to the actuator's range (+-10 N for
 the cart-poles). The weights of individual ``i`` are row ``i`` of a ``(P, n_weights)`` genome,
 so a population is one tensor that the optimizers update in place.
+
+The compiled rollouts (`neuroevo.rollouts.engine`) call a controller through two methods,
+`kernel_weights(genomes)` (the population's weights laid out for the compiled loop) and
+`kernel_forward(weights, x)` (the outputs for inputs ``x`` of shape ``(P, n_inputs)``);
+`BatchedMLP` writes them as explicit sums, which compile into the plant's loop. A controller
+without them is called as ``controller(genomes, x)`` inside the compiled loop.
 """
 import torch
+from torch import Tensor
 
 
 def bipolar_sigmoid(x):
     """Eq. (15): ``f(x) = -1 + 2 / (1 + exp(-x))``, computed as the identical ``tanh(x / 2)``."""
     return torch.tanh(0.5 * x)
+
+
+# exp written in arithmetic, which the compiler inlines (in float32 the library exp is a call,
+# around which every vector register is saved and restored: it made the compiled closed loop
+# 1.7x slower): Cody-Waite reduction x = n ln2 + r, |r| <= ln2 / 2, the Cephes expf minimax
+# polynomial in r, times 2^n made from its bits. Measured against float64's exp on [-60, 60]: at
+# most 0.66 epsilon of relative error (torch.exp's own: 0.51). In float64 the same construction
+# compiled into a scalar conversion of n: the library exp was 2.7x faster (SinglePole, P = 10,000).
+_EXP = {
+    torch.float32: (0.693145751953125, 1.428606765330187e-06, 23, 127, torch.int32,
+                    (1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2,
+                     1.6666665459e-1, 5.0000001201e-1)),
+}
+
+
+def inlined_exp(x: Tensor) -> Tensor:
+    """float32: exp(x) for |x| <= 60, exp(+-60) beyond (so the bipolar sigmoid is still exactly
+    the -1 or 1 the true exponential gives), NaN for NaN; torch.exp for other dtypes."""
+    if x.dtype not in _EXP:
+        return torch.exp(x)
+    ln2_hi, ln2_lo, bits, bias, int_type, coefficients = _EXP[x.dtype]
+    x = x.clamp(-60.0, 60.0)
+    n = torch.round(x * 1.4426950408889634)  # x / ln 2
+    r = (x - n * ln2_hi) - n * ln2_lo
+    p = coefficients[0]
+    for c in coefficients[1:]:
+        p = p * r + c
+    p = p * (r * r) + r + 1.0
+    return p * ((n.to(int_type) + bias) << bits).view(x.dtype)  # times 2^n
 
 
 class BatchedMLP:
@@ -68,3 +104,38 @@ class BatchedMLP:
             self.bias * output_w[:, -1:, :], h, output_w[:, :-1, :]))
         y = self.output_scale * y
         return y.squeeze(1) if x.ndim == 2 else y
+
+    def kernel_weights(self, genomes: Tensor) -> tuple[Tensor, Tensor]:
+        """The ``(P, n_weights)`` genomes laid out for `kernel_forward`, negated:
+        ``(n_inputs + 1, n_hidden, P)`` and ``(n_features + 1, n_outputs, P)``, contiguous, the
+        bias rows times the bias node's value, so every weight the loop reads is a contiguous
+        row over the population."""
+        hidden, output = self.unflatten(genomes)
+        hidden_w = -hidden.permute(1, 2, 0).contiguous()
+        output_w = -output.permute(1, 2, 0).contiguous()
+        hidden_w[-1] *= self.bias
+        output_w[-1] *= self.bias
+        return hidden_w, output_w
+
+    def kernel_forward(self, weights: tuple[Tensor, Tensor], x: Tensor) -> Tensor:
+        """The outputs ``(P, n_outputs)`` for inputs ``(P, n_inputs)`` as explicit sums over the
+        rows of `kernel_weights`, which compile into one loop with the plant. The weights are
+        negated, so each sum is minus a unit's input a, exactly, and feeds eq. (15) as printed,
+        f(a) = 2 / (1 + e^-a) - 1, with `inlined_exp`: equal to `__call__` (tanh(a / 2) of the
+        batched products) up to round-off, a few units in the last place of 1."""
+        neg_hidden_w, neg_output_w = weights
+        xs = x.unbind(-1)
+
+        def f(neg_a):
+            return 2.0 / (1.0 + inlined_exp(neg_a)) - 1.0
+
+        def unit(inputs, neg_w, k):
+            neg_a = inputs[0] * neg_w[0, k]
+            for i in range(1, len(inputs)):
+                neg_a = neg_a + inputs[i] * neg_w[i, k]
+            return f(neg_w[len(inputs), k] + neg_a)
+
+        # without a hidden layer the inputs feed the outputs
+        features = [unit(xs, neg_hidden_w, j) for j in range(self.n_hidden)] or list(xs)
+        return torch.stack([self.output_scale * unit(features, neg_output_w, k)
+                            for k in range(self.n_outputs)], -1)

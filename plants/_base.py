@@ -147,7 +147,7 @@ class CartPole(ODEPlant):
         some pole is past the angle limit (|theta_i| > angle_limit), or some entry of the
         state is NaN or infinite."""
         self.check_state(state)
-        angles = state[..., list(self.angle_indices)]
-        off_track = state[..., 0].abs() > self.track_limit
-        fallen = (angles.abs() > self.angle_limit).any(dim=-1)
-        return off_track | fallen | ~torch.isfinite(state).all(dim=-1)
+        failed = state[..., 0].abs() > self.track_limit
+        for i in self.angle_indices:  # one column at a time: no gather, which would not fuse
+            failed = failed | (state[..., i].abs() > self.angle_limit)
+        return failed | ~torch.isfinite(state).all(dim=-1)

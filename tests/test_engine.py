@@ -1,12 +1,11 @@
-"""neuroevo.rollouts.engine: the fused rollouts against the plain eager path.
+"""neuroevo.rollouts.engine: the compiled rollouts against the plain eager path.
 
 Compiling a kernel takes seconds with a warm torch cache and tens of seconds without one, so
-the compiled path is checked on small kernels (3 hidden units, 2 steps a call) and few of
-them: the single pole in float32 (agreement, compaction, early exit: its static and its
-dynamic-size compile), the double pole in float64, the two-link arm in float32. Every plant,
-dtype and integrator is checked uncompiled: the kernel's formulas run eagerly equal the
-plants' `step` to the bit, and the eager path equals `balance_steps` and `tracking_error` to
-the bit.
+the compiled path is checked on small kernels (3 hidden units, 2 steps an iteration) and few
+of them: the single pole in float32 (agreement, compaction, early exit: its static and its
+dynamic-size compile), the double pole in float64, the two-link arm in float32, and a plant
+that only this file defines. The suite runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so
+these tests ask for the compiler with `compile=True`.
 """
 import json
 import math
@@ -17,16 +16,17 @@ import torch
 
 from neuroevo.rollouts import engine
 from neuroevo.benchmarks import rollouts
-from neuroevo.controllers import BatchedMLP
+from neuroevo.controllers import BatchedMLP, inlined_exp
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, tracking_error_fast
 from neuroevo.rollouts.eager import balance_steps, quintic_path, tracking_error
 from plant_checks import stabilizer
 from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
+from plants._base import CartPole
 
 CART_POLES = {"single": SinglePole, "double": DoublePole}
 ARMS = {"one": OneLinkArm, "two": TwoLinkArm}
 MAX_STEPS = 1499  # odd: the last compiled call runs one of its two steps
-SMALL = dict(steps_per_call=2)  # with 3 hidden units: kernels that compile quickly
+SMALL = dict(steps_per_call=2, compile=True)  # with 3 hidden units: kernels that compile quickly
 
 
 def reference(plant, network, genomes, state0, max_steps):
@@ -116,9 +116,45 @@ def test_the_loop_exits_early_once_everyone_has_failed():
     steps = balance_steps_fast(plant, network, genomes, state0, 100_000, check_every=50,
                                stats=stats, **SMALL)
     last = int(steps.max())
+    checks = [50 * (2**k - 1) for k in range(1, 6)]  # after 50, 150, 350, ... steps
     assert stats.compiled and last < 1000
-    assert stats.steps == (last // 50 + 1) * 50  # the first check after the last failure
-    assert stats.calls == stats.steps // 2
+    assert stats.steps == min(c for c in checks if c > last)  # the first check after the last failure
+    assert stats.calls == checks.index(stats.steps) + 1  # one compiled call a check
+
+
+class PointMassPole(CartPole):
+    """A plant the engine has never seen, defined here with only `_derivative` and the state
+    metadata: an inverted pendulum with its mass m at the tip of a massless rod of length l on a
+    cart of mass M (the Euler-Lagrange equations of the positions (x, 0) and
+    (x + l sin th, l cos th))."""
+
+    n_state, n_inputs, angle_indices = 4, 1, (2,)
+    state_names = ("x", "x_dot", "theta", "theta_dot")
+    M, m, l, g = 1.0, 0.1, 0.5, 9.8  # noqa: E741
+
+    def _derivative(self, state, u):
+        _, x_dot, theta, theta_dot = state.unbind(-1)
+        sin, cos = torch.sin(theta), torch.cos(theta)
+        x_dd = (u + self.m * sin * (self.l * theta_dot**2 - self.g * cos)) / (self.M + self.m * sin**2)
+        theta_dd = (self.g * sin - x_dd * cos) / self.l
+        return torch.stack((x_dot, x_dd, theta_dot, theta_dd), -1)
+
+
+@pytest.mark.slow  # compiles
+@pytest.mark.parametrize("integrator", ["euler", "rk4"])
+def test_a_plant_defined_outside_the_package_gets_the_compiled_path(integrator):
+    plant = PointMassPole(integrator=integrator)
+    network = BatchedMLP(4, 3, 1, output_scale=10.0)
+    generator = torch.Generator().manual_seed(4)
+    genomes = torch.rand(48, network.n_weights, generator=generator, dtype=torch.float64) * 2 - 1
+    state0 = (torch.rand(48, 4, generator=generator, dtype=torch.float64) - 0.5) * 0.2
+    ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
+    stats = RolloutStats()
+    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS,
+                                      return_state=True, stats=stats, **SMALL)
+    assert stats.compiled and torch.equal(steps, ref_steps)
+    assert len(set(steps.tolist())) > 10
+    torch.testing.assert_close(state, ref_state, **tolerance(torch.float64))
 
 
 def test_a_population_dead_at_the_start_runs_no_step():
@@ -161,7 +197,7 @@ def test_compiled_arm_tracking_error_equals_the_eager_reference():
     stats = RolloutStats()
     error = tracking_error_fast(*args[:-1], torque_scale=args[-1], stats=stats, **SMALL)
     expected = arm_reference(*args)
-    assert stats.compiled and stats.calls == 151 and stats.steps == 301
+    assert stats.compiled and stats.calls == 1 and stats.steps == 301
     assert error[2] == math.inf and torch.isfinite(error[torch.arange(40) != 2]).all()
     torch.testing.assert_close(error, expected, rtol=1e-4, atol=0)
 
@@ -176,66 +212,22 @@ def test_with_compilation_disabled_the_arm_path_is_tracking_error(kind, dtype, m
     assert not stats.compiled and torch.equal(error, arm_reference(*args))
 
 
-PLANTS = {**CART_POLES, **ARMS}
-
-
-@pytest.mark.parametrize("kind", PLANTS)
-@pytest.mark.parametrize("integrator", ["euler", "rk4"])
-def test_fused_formulas_equal_the_plants_step_bit_for_bit_when_run_eagerly(kind, integrator):
-    """The kernel's component-wise dynamics (and failure test), run without compiling, give
-    exactly `plant.step` (and `plant.failed`): compiled, they differ from the eager path only
-    by how the compiler evaluates the same expressions."""
-    plant = PLANTS[kind](integrator=integrator)
-    step = engine._plant_step(plant)
-    generator = torch.Generator().manual_seed(1)
-    for dtype in (torch.float32, torch.float64):
-        state = torch.randn(500, plant.n_state, generator=generator, dtype=dtype)
-        state[0, 1] = math.inf
-        shape = (500,) if plant.n_inputs == 1 else (500, plant.n_inputs)
-        u = 10 * torch.randn(shape, generator=generator, dtype=dtype)
-        inputs = u if plant.n_inputs == 1 else tuple(u.unbind(-1))
-        nxt = torch.stack(step(state.unbind(-1), inputs), -1)
-        torch.testing.assert_close(nxt, plant.step(state, u), rtol=0, atol=0, equal_nan=True)
-        if kind in CART_POLES:
-            failed = engine._failure_test(plant)
-            assert torch.equal(failed(state.unbind(-1)), plant.failed(state))
-
-
-def test_a_plant_without_fused_formulas_runs_the_kernel_around_its_own_step():
-    class Frictional(SinglePole):  # a subclass may change the physics: not the fused formulas
-        pass
-
-    plant = Frictional()
-    assert engine._class_name(plant) not in engine.FUSED_DYNAMICS
-    _, network, genomes, state0 = population("single", torch.float64, size=32)
-    kernel = engine._cart_pole_kernel(plant, network, 3)  # run eagerly: no compile
-    hidden_w, output_w = engine.kernel_weights(network, genomes)
-    state, alive = state0.t().contiguous(), ~plant.failed(state0)
-    count = torch.zeros(32, dtype=torch.int32)
-    for _ in range(100):
-        state, alive, count = kernel(state, alive, count, hidden_w, output_w, torch.tensor(3))
-    expected = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, 300)
-    torch.testing.assert_close(count.long(), expected, rtol=0, atol=0)
-
-
 @pytest.mark.parametrize("hidden", [10, 0])
 def test_network_as_explicit_sums_equals_batched_mlp(hidden):
     for outputs in (1, 2):
         network = BatchedMLP(6, hidden, outputs, output_scale=10.0, bias=0.5)
         genomes = torch.rand(300, network.n_weights, dtype=torch.float64) * 20 - 10
         x = torch.randn(300, 6, dtype=torch.float64)
-        hidden_w, output_w = engine.kernel_weights(network, genomes)
-        u = torch.stack(engine._network(network)(x.t().unbind(0), hidden_w, output_w), -1)
+        u = network.kernel_forward(network.kernel_weights(genomes), x)
         torch.testing.assert_close(u, network(genomes, x), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_the_inlined_exp_is_accurate_to_an_ulp_and_keeps_nan(dtype):
-    x = torch.linspace(-60, 60, 200_001, dtype=dtype)
-    exact = x.double().exp() if dtype == torch.float32 else x.exp()
-    relative = ((engine._exp(x).double() - exact) / exact).abs().max()
-    assert relative <= 1.0 * torch.finfo(dtype).eps  # measured 0.66 (float32), 1.0 (float64)
-    assert torch.isnan(engine._exp(torch.tensor([math.nan], dtype=dtype))).all()
+def test_the_inlined_exp_is_accurate_to_an_ulp_and_keeps_nan():
+    x = torch.linspace(-60, 60, 200_001)
+    relative = ((inlined_exp(x).double() - x.double().exp()) / x.double().exp()).abs().max()
+    assert relative <= 1.0 * torch.finfo(torch.float32).eps  # measured 0.66
+    assert torch.isnan(inlined_exp(torch.tensor([math.nan]))).all()
+    assert math.isclose(inlined_exp(torch.tensor([1e9]))[0], math.exp(60.0), rel_tol=1e-6)
 
 
 @pytest.mark.parametrize("kind", CART_POLES)
@@ -254,26 +246,31 @@ def test_with_compilation_disabled_the_eager_path_runs_and_equals_balance_steps(
     torch.testing.assert_close(state, ref_state, rtol=0, atol=0)
 
 
-def test_a_compiler_failure_warns_and_falls_back_to_eager(monkeypatch):
+def test_a_compiler_failure_is_one_line_and_a_log_and_falls_back_to_eager(monkeypatch, tmp_path):
     def broken(*args, **kwargs):
         def fail(*a, **k):
-            raise RuntimeError("no C++ compiler")
+            raise RuntimeError("no C++ compiler\n" + "compiler output line\n" * 5000)
         return fail
 
+    log = tmp_path / "compile.log"
+    monkeypatch.setenv(engine.COMPILE_LOG_ENV, str(log))
     monkeypatch.setattr(engine, "_KERNELS", {})
     monkeypatch.setattr(torch, "compile", broken)
     plant, network, genomes, state0 = population("double", torch.float64, size=40)
     stats = RolloutStats()
-    with pytest.warns(RuntimeWarning, match="no C.. compiler"):
-        steps = balance_steps_fast(plant, network, genomes, state0, 300, stats=stats)
+    with pytest.warns(RuntimeWarning, match="no C.. compiler") as caught:
+        steps = balance_steps_fast(plant, network, genomes, state0, 300, stats=stats, compile=True)
+    message = str(caught[0].message)
+    assert "\n" not in message and str(log) in message and len(message) < 400
+    assert log.read_text().count("compiler output line") >= 5000  # the whole text, in the log
     assert not stats.compiled
     assert torch.equal(steps, reference(plant, network, genomes, state0, 300)[0])
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the failure is remembered: no second try, no warning
-        balance_steps_fast(plant, network, genomes, state0, 300)
+        balance_steps_fast(plant, network, genomes, state0, 300, compile=True)
     args = arm_population("one", torch.float64)
     with pytest.warns(RuntimeWarning, match="no C.. compiler"):
-        assert torch.equal(tracking_error_fast(*args[:-1], torque_scale=args[-1]),
+        assert torch.equal(tracking_error_fast(*args[:-1], torque_scale=args[-1], compile=True),
                            arm_reference(*args))
 
 

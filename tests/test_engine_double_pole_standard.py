@@ -1,31 +1,16 @@
-"""neuroevo.rollouts.engine on the standard double pole (friction, two RK4 steps per action): the fused
-formulas against the plant's own step, and the compiled rollout against the eager one."""
+"""neuroevo.rollouts.engine on the standard double pole (friction, two RK4 steps per action): the
+compiled rollout of the plant's own step against the eager one."""
 import math
 
 import pytest
 import torch
 
-from neuroevo.rollouts import engine
 from neuroevo.controllers import BatchedMLP
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast
 from neuroevo.rollouts.eager import balance_steps
 from plants import DoublePole
 
 STANDARD = dict(mu_c=0.0005, mu_p=0.000002, substeps=2, angle_limit=math.radians(36.0))
-
-
-@pytest.mark.parametrize("integrator", ["euler", "rk4"])
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_fused_formulas_equal_the_standard_plants_step_bit_for_bit_when_run_eagerly(integrator, dtype):
-    plant = DoublePole(integrator=integrator, **STANDARD)
-    step = engine._plant_step(plant)
-    generator = torch.Generator().manual_seed(2)
-    state = torch.randn(500, 6, generator=generator, dtype=dtype)
-    state[:50, 1] = 0.0  # the cart at rest: sgn(0) = 0, no track friction
-    u = 10 * torch.randn(500, generator=generator, dtype=dtype)
-    nxt = torch.stack(step(state.unbind(-1), u), -1)
-    assert torch.equal(nxt, plant.step(state, u))
-    assert not torch.equal(nxt, DoublePole(integrator=integrator).step(state, u))
 
 
 @pytest.mark.slow  # compiles
@@ -41,7 +26,7 @@ def test_compiled_rollout_equals_the_eager_one_on_moderate_weights():
     expected = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, 1499)
     stats = RolloutStats()
     steps, state = balance_steps_fast(plant, network, genomes, state0, 1499, steps_per_call=2,
-                                      shrink=0.0, return_state=True, stats=stats)
+                                      compile=True, shrink=0.0, return_state=True, stats=stats)
     assert stats.compiled and torch.equal(steps, expected)
     assert len(set(steps.tolist())) > 15  # failure times spread out
     _, eager_state = balance_steps_fast(plant, network, genomes, state0, 1499, compile=False,

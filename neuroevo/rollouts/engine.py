@@ -88,28 +88,39 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
+import time
+import traceback
 import types
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 from torch import Tensor
+from torch._higher_order_ops.while_loop import while_loop
 
+from neuroevo.rollouts.columns import SplitColumns
 from neuroevo.rollouts.eager import advance, tracking_error
 
 COMPILE_ENV = "NEUROEVO_COMPILE"
+COMPILE_LOG_ENV = "NEUROEVO_COMPILE_LOG"  # where a compile failure's full text goes
 STEPS_PER_CALL = 5  # steps unrolled in one compiled call
 SHRINK = 0.5  # compact the cart-pole batch when at most this fraction of it is alive
+MAX_CHECK = 1600  # the longest interval between survivor counts, in steps
 ALIGN = 16  # compacted and tiny batches are padded to a multiple of this many individuals
 ROLLOUTS = ("eager", "fused")  # the tasks' `rollout` setting: neuroevo.rollouts.eager, or this engine
-
-Components = tuple[Tensor, ...]
-
 
 def compile_enabled() -> bool:
     """False when NEUROEVO_COMPILE is "0", "false", "no" or "off", or torch has no compiler."""
     flag = os.environ.get(COMPILE_ENV, "1").strip().lower()
     return flag not in ("0", "false", "no", "off") and hasattr(torch, "compile")
+
+
+def compile_log_path() -> Path:
+    """The file a compile failure is written to: $NEUROEVO_COMPILE_LOG (a run sets it to its
+    folder's compile.log), else neuroevo-compile.log in the temporary directory."""
+    return Path(os.environ.get(COMPILE_LOG_ENV) or Path(tempfile.gettempdir()) / "neuroevo-compile.log")
 
 
 class RolloutStats:
@@ -126,300 +137,102 @@ class RolloutStats:
                 f"batch_sizes={self.batch_sizes}, compiled={self.compiled})")
 
 
-# --- the plants' dynamics on tuples of (P,) components ---------------------------------------
-# The plants' expressions in the plants' order, so that run eagerly they equal `plant.step`
-# to the bit (tests/test_engine.py). A derivative takes the state components and the input
-# (one tensor, or a tuple of them for the two-link arm) and returns the components' rates.
-
-def _single_pole(plant):
-    total_mass, ml, length, g = plant.M + plant.m, plant.m * plant.l, plant.l, plant.g
-
-    def derivative(s, u):
-        _, x_dot, theta, theta_dot = s
-        sin, cos = torch.sin(theta), torch.cos(theta)
-        theta_dd = (total_mass * g * sin - cos * (u + ml * theta_dot**2 * sin)) / (
-            (4.0 / 3.0) * total_mass * length - ml * cos**2
-        )
-        x_dd = (u + ml * (theta_dot**2 * sin - theta_dd * cos)) / total_mass
-        return x_dot, x_dd, theta_dot, theta_dd
-
-    return derivative
-
-
-def _double_pole(plant):
-    """`DoublePole`'s dynamics, its friction terms (mu_c, mu_p) included where they are not
-    zero; the derivative carries the plant's `substeps` for `_integrator`."""
-    M, g, poles = plant.M, plant.g, ((plant.m1, plant.l1), (plant.m2, plant.l2))
-    mu_c, mu_p = plant.mu_c, plant.mu_p
-
-    def effective_force_and_mass(m, l, sin, cos, rate):
-        force = m * l * rate**2 * sin - 0.75 * m * g * sin * cos
-        if mu_p:
-            force = force + 0.75 * mu_p * rate * cos / l
-        return force, m * (1.0 - 0.75 * cos**2)
-
-    def angular_acceleration(m, l, sin, cos, rate, x_dd):
-        torque = g * sin - x_dd * cos
-        if mu_p:
-            torque = torque - mu_p * rate / (m * l)
-        return 0.75 / l * torque
-
-    def derivative(s, u):
-        _, x_dot, theta1, theta1_dot, theta2, theta2_dot = s
-        trig = [(torch.sin(a), torch.cos(a)) for a in (theta1, theta2)]
-        rates = (theta1_dot, theta2_dot)
-        (force1, mass1), (force2, mass2) = (
-            effective_force_and_mass(m, l, sin, cos, rate)
-            for (m, l), (sin, cos), rate in zip(poles, trig, rates)
-        )
-        push = u - mu_c * torch.sign(x_dot) if mu_c else u
-        x_dd = (push + force1 + force2) / (M + mass1 + mass2)
-        theta1_dd, theta2_dd = (angular_acceleration(m, l, sin, cos, rate, x_dd)
-                                for (m, l), (sin, cos), rate in zip(poles, trig, rates))
-        return x_dot, x_dd, theta1_dot, theta1_dd, theta2_dot, theta2_dd
-
-    derivative.substeps = plant.substeps
-    return derivative
-
-
-def _one_link_arm(plant):
-    gravity, inertia = 0.5 * plant.m * plant.g * plant.l, plant.inertia
-
-    def derivative(s, u):
-        q, q_dot = s
-        return q_dot, (u - gravity * torch.cos(q)) / inertia
-
-    return derivative
-
-
-def _two_link_arm(plant):
-    m1, m2, l1, lc1, lc2, g = plant.m1, plant.m2, plant.l1, plant.lc1, plant.lc2, plant.g
-    m22 = m2 * lc2**2 + plant.I2
-    m11_rest = m1 * lc1**2 + plant.I1 + m2 * (l1**2 + lc2**2) + plant.I2
-
-    def derivative(s, u):
-        q1, q2, q1_dot, q2_dot = s
-        h = m2 * l1 * lc2 * torch.sin(q2)
-        coriolis1, coriolis2 = -h * (2.0 * q1_dot * q2_dot + q2_dot**2), h * q1_dot**2
-        outer = m2 * lc2 * g * torch.cos(q1 + q2)
-        inner = (m1 * lc1 + m2 * l1) * g * torch.cos(q1)
-        rhs1, rhs2 = u[0] - coriolis1 - (inner + outer), u[1] - coriolis2 - outer
-        coupling = m2 * l1 * lc2 * torch.cos(q2)
-        m12 = m22 + coupling
-        m11 = m11_rest + 2.0 * coupling
-        det = m11 * m22 - m12**2
-        return q1_dot, q2_dot, (m22 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det
-
-    return derivative
-
-
-FUSED_DYNAMICS = {
-    "plants.single_pole.SinglePole": _single_pole,
-    "plants.double_pole.DoublePole": _double_pole,
-    "plants.one_link_arm.OneLinkArm": _one_link_arm,
-    "plants.two_link_arm.TwoLinkArm": _two_link_arm,
-}
-
-
-def _class_name(obj) -> str:
-    return f"{type(obj).__module__}.{type(obj).__qualname__}"
-
-
-def _integrator(derivative, integrator: str, dt: float):
-    """`plants._base.euler_step` or `rk4_step` on component tuples, in the same order, taken
-    `derivative.substeps` times (1 when it has none) with the input held: `DoublePole.step`."""
-
-    def axpy(s, a, k):
-        return tuple(x + a * y for x, y in zip(s, k))
-
-    def euler(s, u):
-        return axpy(s, dt, derivative(s, u))
-
-    def rk4(s, u):
-        k1 = derivative(s, u)
-        k2 = derivative(axpy(s, 0.5 * dt, k1), u)
-        k3 = derivative(axpy(s, 0.5 * dt, k2), u)
-        k4 = derivative(axpy(s, dt, k3), u)
-        return tuple(x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d)
-                     for x, a, b, c, d in zip(s, k1, k2, k3, k4))
-
-    one_step, substeps = (euler if integrator == "euler" else rk4), getattr(derivative, "substeps", 1)
-    if substeps == 1:
-        return one_step
-
-    def steps(s, u):
-        for _ in range(substeps):
-            s = one_step(s, u)
-        return s
-
-    return steps
-
-
-def _plant_step(plant):
-    """`plant.step` on component tuples: the fused formulas where the plant's class has them,
-    otherwise the plant's own `step` around a stacked state (and stacked inputs)."""
-    make = FUSED_DYNAMICS.get(_class_name(plant))
-    if make is not None and plant.integrator in ("euler", "rk4"):
-        return _integrator(make(plant), plant.integrator, plant.dt)
-
-    def step(s, u):
-        u = torch.stack(u, -1) if isinstance(u, tuple) else u
-        return plant.step(torch.stack(s, -1), u).unbind(-1)
-
-    return step
-
-
-def _failure_test(plant):
-    """`CartPole.failed` on component tuples (off the track, a pole past the angle limit, or
-    a non-finite entry) for the plants with fused formulas, else the plant's own."""
-    if FUSED_DYNAMICS.get(_class_name(plant)) is None:
-        return lambda s: plant.failed(torch.stack(s, -1))
-    angle_limit, track_limit, angles = plant.angle_limit, plant.track_limit, plant.angle_indices
-
-    def failed(s):
-        bad = s[0].abs() > track_limit
-        for i in angles:
-            bad = bad | (s[i].abs() > angle_limit)
-        finite = (s[0] - s[0]) == 0  # x - x is 0 when x is finite, NaN otherwise
-        for x in s[1:]:
-            finite = finite & ((x - x) == 0)
-        return bad | ~finite
-
-    return failed
-
-
-# --- the network ------------------------------------------------------------------------------
-# exp written in arithmetic, which the compiler inlines (the library exp is a call, and made
-# the whole step 1.7x slower): Cody-Waite reduction x = n ln2 + r, |r| <= ln2 / 2, a polynomial
-# in r (float32: the Cephes expf minimax coefficients; float64: Taylor to r^13), times 2^n made
-# from its bits. Measured against float64's exp on [-60, 60]: at most 0.66 (float32) and 1.0
-# (float64) epsilon of relative error; torch.exp's own: 0.51 and 0.
-_EXP = {
-    torch.float32: (0.693145751953125, 1.428606765330187e-06, 23, 127, torch.int32,
-                    (1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2,
-                     1.6666665459e-1, 5.0000001201e-1)),
-    torch.float64: (6.93147180369123816490e-01, 1.90821492927058770002e-10, 52, 1023,
-                    torch.int64, tuple(1.0 / math.factorial(k) for k in range(13, 1, -1))),
-}
-
-
-def _exp(x: Tensor) -> Tensor:
-    """exp(x) for |x| <= 60, exp(+-60) beyond (so the activation below is still exactly the
-    -1 or 1 the true exponential gives), NaN for NaN."""
-    if x.dtype not in _EXP:
-        return torch.exp(x)
-    ln2_hi, ln2_lo, bits, bias, int_type, coefficients = _EXP[x.dtype]
-    x = x.clamp(-60.0, 60.0)
-    n = torch.round(x * 1.4426950408889634)  # x / ln 2
-    r = (x - n * ln2_hi) - n * ln2_lo
-    p = coefficients[0]
-    for c in coefficients[1:]:
-        p = p * r + c
-    p = p * (r * r) + r + 1.0
-    return p * ((n.to(int_type) + bias) << bits).view(x.dtype)  # times 2^n
-
-
-def kernel_weights(network, genomes: Tensor) -> tuple[Tensor, Tensor]:
-    """(P, n_weights) genomes laid out for the kernel, negated: (n_inputs + 1, n_hidden, P)
-    and (n_features + 1, n_outputs, P), contiguous, the bias rows times the bias node's value."""
-    hidden, output = network.unflatten(genomes)
-    hidden_w = -hidden.permute(1, 2, 0).contiguous()
-    output_w = -output.permute(1, 2, 0).contiguous()
-    hidden_w[-1] *= network.bias
-    output_w[-1] *= network.bias
-    return hidden_w, output_w
-
-
-def _network(network):
-    """The `BatchedMLP` outputs as explicit sums over the (P,) rows of `kernel_weights`. The
-    weights are negated, so each sum is minus a unit's input a, exactly, and feeds eq. (15)
-    as printed, f(a) = 2 / (1 + e^-a) - 1: equal to `bipolar_sigmoid`'s tanh(a / 2) up to
-    round-off (a few units in the last place of 1)."""
-    n_inputs, n_hidden, n_outputs = network.n_inputs, network.n_hidden, network.n_outputs
-    n_features, scale = network.n_features, network.output_scale
-
-    def f(neg_a):
-        return 2.0 / (1.0 + _exp(neg_a)) - 1.0
-
-    def outputs(xs: Components, neg_hidden_w: Tensor, neg_output_w: Tensor) -> Components:
-        hidden = [] if n_hidden else list(xs)  # without a hidden layer the inputs feed the outputs
-        for j in range(n_hidden):
-            neg_a = xs[0] * neg_hidden_w[0, j]
-            for i in range(1, n_inputs):
-                neg_a = neg_a + xs[i] * neg_hidden_w[i, j]
-            hidden.append(f(neg_hidden_w[n_inputs, j] + neg_a))
-        result = []
-        for k in range(n_outputs):
-            neg_o = hidden[0] * neg_output_w[0, k]
-            for j in range(1, n_features):
-                neg_o = neg_o + hidden[j] * neg_output_w[j, k]
-            result.append(scale * f(neg_output_w[n_features, k] + neg_o))
-        return tuple(result)
-
-    return outputs
-
-
 # --- the kernels ------------------------------------------------------------------------------
-# Each advances the batch by up to `steps` steps; the sub-steps j >= budget (a 0-d integer
-# tensor) change nothing, so one compiled function also serves the remainder.
+# Each runs the closed loop of the plant's own `step` (and `failed`) and the controller's own
+# forward inside one compiled `while_loop`: `steps` steps unrolled per iteration, iterations
+# until `n_steps` are done (or, for the cart-poles, nobody is left), so a call costs one
+# launch for hundreds of steps. The state travels as its columns, the graph pass of
+# `neuroevo.rollouts.columns` splits every (P, n) intermediate into them, and the whole loop
+# body becomes one loop over the population. Sub-steps past `n_steps` change nothing.
+
+def _columns(state):
+    """The state's columns as separate tensors (a loop's outputs may not alias each other)."""
+    return tuple(c.clone() for c in state.unbind(-1))
+
+
+def _controller(network):
+    """(weights of a batch, forward(weights, x)): the controller's kernel form where it has
+    one (`BatchedMLP.kernel_weights`/`kernel_forward`), else its own call on the genomes."""
+    if hasattr(network, "kernel_forward"):
+        return network.kernel_weights, network.kernel_forward
+    return (lambda genomes: (genomes,)), (lambda weights, x: network(weights[0], x))
+
 
 def _cart_pole_kernel(plant, network, steps):
-    step, failed, policy = _plant_step(plant), _failure_test(plant), _network(network)
+    forward = _controller(network)[1]
 
-    def kernel(state, alive, count, hidden_w, output_w, budget):
-        xs = state.unbind(0)
-        for j in range(steps):
-            nxt = step(xs, policy(xs, hidden_w, output_w)[0])
-            alive = alive & ~failed(nxt) & (budget > j)
-            count = count + alive
-            xs = tuple(torch.where(alive, a, b) for a, b in zip(nxt, xs))
-        return torch.stack(xs), alive, count
+    def kernel(columns, alive, count, weights, n_steps):
+        def cond(i, columns, alive, count):
+            return (i * steps < n_steps) & alive.any()
+
+        def body(i, columns, alive, count):
+            state = torch.stack(columns, -1)
+            for j in range(steps):
+                nxt = plant.step(state, forward(weights, state).squeeze(-1))
+                active = i * steps + j < n_steps
+                stepped = alive & ~plant.failed(nxt) & active  # took the step and survived it
+                alive = stepped | (alive & ~active)
+                count = count + stepped
+                state = torch.where(stepped.unsqueeze(-1), nxt, state)
+            return i + 1, _columns(state), alive, count
+
+        start = torch.zeros((), dtype=torch.int64, device=alive.device)
+        _, columns, alive, count = while_loop(cond, body, (start, columns, alive, count))
+        return columns, alive, count
 
     return kernel
 
 
 def _arm_kernel(plant, network, torque_scale, steps):
-    """`tracking_error`'s step: errors against the path rows j of `q_path`/`qd_path` (the
-    call's `steps` rows), their squares integrated into `total`, the torques, the step."""
-    step, policy, dt, n_joints = _plant_step(plant), _network(network), plant.dt, len(torque_scale)
+    """`tracking_error`'s step: errors against the path rows of `q_path`/`qd_path`, their
+    squares integrated into `total`, the torques, the step."""
+    forward, dt, n_joints = _controller(network)[1], plant.dt, len(torque_scale)
 
-    def kernel(state, total, hidden_w, output_w, q_path, qd_path, budget):
-        xs = state.unbind(0)
-        for j in range(steps):
-            errors = tuple(q_path[j, i] - xs[i] for i in range(n_joints)) + tuple(
-                qd_path[j, i] - xs[n_joints + i] for i in range(n_joints))
-            square_sum = errors[0].square()
-            for e in errors[1:]:
-                square_sum = square_sum + e.square()
-            torques = tuple(t * s for t, s in zip(policy(errors, hidden_w, output_w), torque_scale))
-            nxt = step(xs, torques if n_joints > 1 else torques[0])
-            active = budget > j
-            total = torch.where(active, total + square_sum * dt, total)
-            xs = tuple(torch.where(active, a, b) for a, b in zip(nxt, xs))
-        return torch.stack(xs), total
+    def kernel(columns, total, weights, q_path, qd_path, n_steps):
+        def cond(i, columns, total):
+            return i * steps < n_steps
+
+        def body(i, columns, total):
+            state = torch.stack(columns, -1)
+            for j in range(steps):
+                row = i * steps + j
+                q, qd = (path.index_select(0, row.view(1)) for path in (q_path, qd_path))
+                errors = torch.cat((q - state[..., :n_joints], qd - state[..., n_joints:]), -1)
+                torques = forward(weights, errors) * torch.tensor(
+                    torque_scale, dtype=state.dtype, device=state.device)
+                nxt = plant.step(state, torques.squeeze(-1) if n_joints == 1 else torques)
+                active = row < n_steps
+                total = torch.where(active, total + errors.square().sum(-1) * dt, total)
+                state = torch.where(active, nxt, state)
+            return i + 1, _columns(state), total
+
+        start = torch.zeros((), dtype=torch.int64, device=total.device)
+        _, columns, total = while_loop(cond, body, (start, columns, total))
+        return columns, total
 
     return kernel
 
 
 class _Kernel:
     """A kernel compiled two ways. Whole populations (up to MAX_STATIC sizes) get a compile
-    for their exact size: fully fused, and on 2 threads it scales (83 M individual-steps/s
-    at P = 10,000 against 40 on one). Compacted and padded batches get one compile for every
-    size, the population dimension (the last) of the first `n_batched` arguments marked
-    dynamic: as fast on one thread (41 against 40 M/s) but split into two loops, which cost
-    it the second thread (27 M/s on two), and it saves a recompile (5 to 45 s) per size.
-    (`dynamic=True` instead would also pass the plant's constants in as arguments rather
-    than bake them into the code, and was 2x slower a call.)
+    for their exact size, which is fully fused and uses every thread; compacted and padded
+    batches get one compile for every size, the population dimension of their arguments
+    marked dynamic, which saves a recompile per size. Both run the graph pass of
+    `neuroevo.rollouts.columns`. A population under SMALL runs on one thread: below it
+    the threads cost more to start and join each iteration than they save.
 
     Each compiled function gets its own copy of the code object: torch.compile keeps its
     caches, and its recompile limit, per code object, and all kernels share one source."""
 
     MAX_STATIC = 4
+    SMALL = 1024
 
-    def __init__(self, fn, n_batched):
-        self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False)
-        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None)
-        self.n_batched, self.sizes = n_batched, set()
+    def __init__(self, fn, size):
+        options = {"post_grad_custom_pre_pass": SplitColumns()}
+        static = dict(options, **({"cpp.threads": 1} if size < self.SMALL else {}))
+        self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=static)
+        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=options)
+        self.sizes = set()
 
     def for_batch(self, size: int, whole: bool):
         """The compiled function for a batch of `size`: static for a whole population."""
@@ -428,10 +241,14 @@ class _Kernel:
             return self.static
         return self.dynamic
 
-    def dynamic(self, *args):
-        for tensor in args[:self.n_batched]:
-            torch._dynamo.maybe_mark_dynamic(tensor, tensor.dim() - 1)
-        return self._dynamic(*args)
+    def dynamic(self, columns, *args):
+        """The dynamic compile; the batch is the first dimension of the state's columns and
+        of the per-individual tensors after them, the last of the weights."""
+        tensors = [(c, 0) for c in columns] + [(t, 0) for t in args if isinstance(t, Tensor)]
+        weights = next(a for a in args if isinstance(a, tuple))
+        for tensor, dim in tensors + [(w, w.dim() - 1) for w in weights]:
+            torch._dynamo.maybe_mark_dynamic(tensor, dim)
+        return self._dynamic(columns, *args)
 
 
 def _fresh(fn):
@@ -443,33 +260,43 @@ _KERNELS: dict = {}  # key -> _Kernel, or None once compiling or running it has 
 _FAILED = object()
 
 
-def _kernel(kind, plant, network, steps, tensor, extra=()):
-    """The cached `_Kernel` for this plant (by class and parameters), network shape, steps,
+def _kernel(kind, plant, network, steps, tensor, size, extra=()):
+    """The cached `_Kernel` for this plant (by class and parameters), controller, steps,
     dtype and device, with its cache key; None (and the key) after an earlier failure."""
-    try:
-        params = tuple(sorted(vars(plant).items()))
-        hash(params)
-    except TypeError:
-        params = id(plant)
-    shape = (network.n_inputs, network.n_hidden, network.n_outputs, network.output_scale)
-    key = (kind, _class_name(plant), params, shape, steps, tuple(extra), tensor.dtype,
-           tensor.device)
+    key = (kind, _identity(plant), _identity(network), steps, tuple(extra), tensor.dtype,
+           tensor.device, size < _Kernel.SMALL)
     if key not in _KERNELS:
-        if kind == "cart_pole":
-            _KERNELS[key] = _Kernel(_cart_pole_kernel(plant, network, steps), 5)
-        else:
-            _KERNELS[key] = _Kernel(_arm_kernel(plant, network, extra, steps), 4)
+        make = _cart_pole_kernel(plant, network, steps) if kind == "cart_pole" else \
+            _arm_kernel(plant, network, extra, steps)
+        _KERNELS[key] = _Kernel(make, size)
     return key, _KERNELS[key]
 
 
+def _identity(obj):
+    """An object's class and settings (its attributes, where they are hashable), else its id."""
+    try:
+        settings = tuple(sorted(vars(obj).items()))
+        hash(settings)
+    except TypeError:
+        settings = id(obj)
+    return f"{type(obj).__module__}.{type(obj).__qualname__}", settings
+
+
 def _run_compiled(key, run, stats):
-    """`run()`, or `_FAILED` (with a warning, the kernel marked failed) if it raises."""
+    """`run()`, or `_FAILED` if it raises: the kernel is marked failed, the error and its
+    full text go to the compile log, and one line of warning names the log."""
     try:
         stats.compiled = True
         return run()
     except Exception as error:  # noqa: BLE001 - a compiler failure, of whatever kind
-        warnings.warn(f"neuroevo.rollouts.engine: the compiled rollout failed ({type(error).__name__}: "
-                      f"{error}); using the eager rollout", RuntimeWarning, stacklevel=3)
+        log = compile_log_path()
+        with open(log, "a", encoding="utf-8") as out:
+            out.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} kernel {key}\n")
+            out.write("".join(traceback.format_exception(error)))
+        first_line = (str(error).strip().splitlines() or [""])[0][:200]
+        warnings.warn(f"neuroevo.rollouts.engine: compiling the rollout failed "
+                      f"({type(error).__name__}: {first_line}); using the eager rollout; the "
+                      f"compiler's output is in {log}", RuntimeWarning, stacklevel=3)
         _KERNELS[key] = None
         stats.__init__()
         return _FAILED
@@ -502,36 +329,28 @@ def _padded(size, *tensors):
 # --- cart-poles -------------------------------------------------------------------------------
 
 class _FusedBatch:
-    """The current cart-pole batch in the kernel's layout (state (n, P), `kernel_weights`),
-    advanced `steps` at a time by the compiled kernel."""
+    """The current cart-pole batch in the kernel's layout (the state's columns, the
+    controller's `kernel_weights`), advanced by the compiled kernel, one call per advance."""
 
-    def __init__(self, kernel, steps, network, genomes, state0, whole):
-        self.kernel, self.steps, self.calls = kernel, steps, 0
+    def __init__(self, kernel, network, genomes, state0, whole):
+        self.kernel, self.calls = kernel, 0
         self.step_fn = kernel.for_batch(len(genomes), whole)
-        self.hidden_w, self.output_w = kernel_weights(network, genomes)
-        self.state = state0.t().contiguous()
-        self._budgets = {}
-
-    def _budget(self, n):
-        if n not in self._budgets:
-            self._budgets[n] = torch.tensor(n, device=self.state.device)
-        return self._budgets[n]
+        self.weights = _controller(network)[0](genomes)
+        self.columns = tuple(c.clone() for c in state0.unbind(-1))
 
     def advance(self, alive, count, n_steps):
-        for start in range(0, n_steps, self.steps):
-            self.state, alive, count = self.step_fn(
-                self.state, alive, count, self.hidden_w, self.output_w,
-                self._budget(min(self.steps, n_steps - start)))
-            self.calls += 1
+        n = torch.tensor(n_steps, device=alive.device)
+        self.columns, alive, count = self.step_fn(self.columns, alive, count, self.weights, n)
+        self.calls += 1
         return alive, count
 
     def keep(self, index):
         self.step_fn = self.kernel.for_batch(len(index), whole=False)
-        self.state = self.state[:, index]
-        self.hidden_w, self.output_w = self.hidden_w[..., index], self.output_w[..., index]
+        self.columns = tuple(c[index] for c in self.columns)
+        self.weights = tuple(w[..., index] for w in self.weights)
 
     def final_state(self):
-        return self.state.t()
+        return torch.stack(self.columns, -1)
 
 
 class _EagerBatch:
@@ -591,7 +410,7 @@ def balance_steps_fast(
     genomes, state0, size = genomes.detach(), state0.detach(), len(genomes)
     kernel = None
     if compile_enabled() if compile is None else compile:
-        key, kernel = _kernel("cart_pole", plant, network, steps_per_call, genomes)
+        key, kernel = _kernel("cart_pole", plant, network, steps_per_call, genomes, size)
     if kernel is not None:
         def run():
             # a tiny population is padded with failed copies: no size-1 specialization
@@ -599,7 +418,7 @@ def balance_steps_fast(
             alive = ~plant.failed(s)
             alive[size:] = False
             check = -(-check_every // steps_per_call) * steps_per_call
-            batch = _FusedBatch(kernel, steps_per_call, network, g, s, whole=size >= ALIGN)
+            batch = _FusedBatch(kernel, network, g, s, whole=size >= ALIGN)
             return _run(batch, alive, max_steps, check, shrink, return_state, stats)
 
         result = _run_compiled(key, run, stats)
@@ -623,15 +442,17 @@ def _survivor_index(alive, n_alive, shrink):
 
 def _run(batch, alive, max_steps, check_every, shrink, return_state, stats):
     """The loop: advance `check_every` steps, count the survivors (the one host sync), stop
-    when none is left, compact the batch when few are, repeat. Returns the counts and (with
+    when none is left, compact the batch when few are, repeat with twice the interval (up to
+    MAX_CHECK steps). Returns the counts and (with
     `return_state`, else None) the states, both in the population's order."""
     small = max_steps < 2**31  # int32 counts are cheaper in the kernel
     count = torch.zeros(alive.shape, dtype=torch.int32 if small else torch.long,
                         device=alive.device)
     counts = states = index = None  # index: where the batch sits in the population
-    done, n_alive = 0, int(alive.sum())
+    done, n_alive, interval = 0, int(alive.sum()), check_every
     while done < max_steps and n_alive > 0:
-        n = min(check_every, max_steps - done)
+        n = min(interval, max_steps - done)
+        interval = min(2 * interval, max(check_every, MAX_CHECK))  # most fail early: test often then
         alive, count = batch.advance(alive, count, n)
         done += n
         n_alive = int(alive.sum())
@@ -690,7 +511,7 @@ def tracking_error_fast(
     genomes, state0, size = genomes.detach(), state0.detach(), len(genomes)
     kernel = None
     if compile_enabled() if compile is None else compile:
-        key, kernel = _kernel("arm", plant, network, steps_per_call, genomes, scale)
+        key, kernel = _kernel("arm", plant, network, steps_per_call, genomes, size, scale)
     if kernel is not None:
         def run():
             return _fused_tracking(kernel, steps_per_call, network, genomes, state0,
@@ -719,21 +540,14 @@ def _fused_tracking(kernel, steps, network, genomes, state0, q_desired, qd_desir
     step_fn = kernel.for_batch(len(genomes), whole=len(genomes) >= ALIGN)
     if len(genomes) < ALIGN:
         genomes, state0 = _padded(ALIGN, genomes, state0)
-    calls = -(-n_steps // steps)
-    # the path, padded to whole calls (the padding rows are masked off by the budget)
-    q_path, qd_path = (torch.cat((p.to(state0), p.new_zeros(calls * steps - n_steps, n_joints)
-                                  .to(state0))) for p in (q_desired, qd_desired))
-    hidden_w, output_w = kernel_weights(network, genomes)
-    state = state0.t().contiguous()
+    rows = -(-n_steps // steps) * steps
+    # the path, padded to whole iterations (the padding rows are masked off by n_steps)
+    q_path, qd_path = (torch.cat((p.to(state0), p.new_zeros(rows - n_steps, n_joints).to(state0)))
+                       for p in (q_desired, qd_desired))
     total = torch.zeros(len(genomes), dtype=state0.dtype, device=state0.device)
-    budgets = {}
-    for call in range(calls):
-        n = min(steps, n_steps - call * steps)
-        if n not in budgets:
-            budgets[n] = torch.tensor(n, device=state0.device)
-        rows = slice(call * steps, (call + 1) * steps)
-        state, total = step_fn(state, total, hidden_w, output_w, q_path[rows], qd_path[rows],
-                               budgets[n])
-    stats.steps, stats.calls = n_steps, calls
-    finite = torch.isfinite(total) & torch.isfinite(state).all(0)
+    columns, total = step_fn(tuple(c.clone() for c in state0.unbind(-1)), total,
+                             _controller(network)[0](genomes), q_path, qd_path,
+                             torch.tensor(n_steps, device=state0.device))
+    stats.steps, stats.calls = n_steps, 1
+    finite = torch.isfinite(total) & torch.isfinite(torch.stack(columns)).all(0)
     return torch.where(finite, total, torch.full_like(total, math.inf))
