@@ -1,8 +1,16 @@
-"""What several test modules share."""
+"""What several test modules share.
+
+The suite runs the rollouts uncompiled (NEUROEVO_COMPILE=0, inherited by the command-line runs it
+starts): compiling a kernel takes tens of seconds, and the tasks' compiled default falls back to
+exactly the eager arithmetic. The engine's tests ask for the compiler themselves (`compile=True`).
+"""
 import json
+import os
 
 import pytest
 import torch
+
+os.environ.setdefault("NEUROEVO_COMPILE", "0")
 
 
 def run_outcome(folder):

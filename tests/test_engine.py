@@ -314,9 +314,12 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     result = json.loads(out.read_text())
     assert {"machine", "steps", "populations", "compiled", "rows", "ratios", "first_call_s",
             "generation", "arms", "notes"} <= set(result)
-    methods = {(r["plant"], r["method"]) for r in result["rows"]}
-    assert {("SinglePole", "engine"), ("SinglePole", "eager"), ("DoublePole", "engine"),
-            ("DoublePole", "eager")} <= methods
+    methods = {(r["plant"], r["dtype"], r["method"]) for r in result["rows"]}
+    assert {(plant, dtype, method) for plant in ("SinglePole", "DoublePole")
+            for dtype in ("float32", "float64") for method in ("engine", "eager")} <= methods
+    assert ("UserPole", "float32", "engine") in methods
+    double = next(r for r in result["ratios"] if r["plant"] == "DoublePole" and r["dtype"] == "float64")
+    assert double["engine_over_single_pole"] > 0 and double["engine_over_float32"] > 0
     for row in result["rows"]:
         assert row["steps_per_s"] > 0 and row["peak_mb"] >= 0 and row["population"] == 16
     assert {"engine_s", "eager_s", "best_steps", "mean_steps"} <= set(result["generation"])
@@ -324,11 +327,12 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     assert {a["recipe"] for a in result["arms"]} == {"arm1_mga.toml", "arm2_mga.toml"}
     assert not result["compiled"] and "eager fallback" in printed
     assert "SinglePole" in printed and "double_pole.toml generation" in printed
+    assert "UserPole" in printed and "bench wall time" in printed
 
 
 @pytest.mark.parametrize("task_name, settings", [("cart_pole", dict(max_steps=300)),
                                                  ("arm", dict(dt=0.01))])
-def test_tasks_use_the_engine_only_when_the_recipe_asks(task_name, settings, monkeypatch):
+def test_tasks_use_the_engine_unless_the_recipe_says_eager(task_name, settings, monkeypatch):
     from neuroevo.tasks import TASKS
 
     calls = []
@@ -340,10 +344,41 @@ def test_tasks_use_the_engine_only_when_the_recipe_asks(task_name, settings, mon
             return real(*args, compile=False, **kwargs)
 
         monkeypatch.setattr(engine, name, spy)
-    eager = TASKS[task_name](**settings)
-    fused = TASKS[task_name](**settings, rollout="fused")
+    fused = TASKS[task_name](**settings)
+    eager = TASKS[task_name](**settings, rollout="eager")
     genomes = torch.rand(8, eager.n_genes, generator=torch.Generator().manual_seed(0)) * 2 - 1
     assert torch.equal(eager.fitness(genomes), fused.fitness(genomes))  # eager fallback: exact
-    assert len(calls) == 1
+    assert len(calls) == 1 and fused.rollout == "fused"
     with pytest.raises(ValueError, match="rollout must be one of"):
         TASKS[task_name](rollout="compiled")
+
+
+@pytest.mark.slow  # compiles
+def test_the_two_link_arms_compiled_and_eager_errors_differ_as_much_as_one_ulp_moves_either():
+    """The 1e-1 relative difference between the compiled and the eager tracking error of
+    recipes/arm2_mga.toml's random population is not an error of either: that error integral is
+    so ill-conditioned in float32 that raising every weight by one ulp moves the eager value
+    by as much (measured 1.0e-1 against 1.1e-1). In float64 both differences shrink to round-off
+    (measured 1.1e-6 and 4.7e-6)."""
+    from neuroevo.recipe import RECIPES, load_recipe
+    from neuroevo.run import initial_population, resolve
+
+    def relative(a, b):
+        return float(((a - b).abs() / b).max())
+
+    for dtype, largest in (("float32", 0.3), ("float64", 1e-4)):
+        recipe = load_recipe(RECIPES / "arm2_mga.toml")
+        recipe["task"]["dtype"] = dtype
+        setup = resolve(recipe)
+        task = setup.task
+        genomes = initial_population(setup, torch.Generator().manual_seed(0))
+        compiled = tracking_error_fast(
+            task.plant, task.network, genomes, task.q_desired[:-1], task.qd_desired[:-1],
+            task.initial_state(len(genomes)), task.n_steps, torque_scale=task.torque_scale,
+            compile=True, steps_per_call=1)
+        eager = task.error_integral(genomes)
+        nudged = task.error_integral(torch.nextafter(genomes, torch.full_like(genomes, math.inf)))
+        difference, one_ulp = relative(compiled, eager), relative(nudged, eager)
+        assert difference < largest and difference < 3 * one_ulp
+        if dtype == "float32":
+            assert difference > 1e-3 and one_ulp > 1e-3  # ill-conditioned: far above epsilon

@@ -1,21 +1,27 @@
-"""Cart-pole rollout throughput: the fused engine against plain eager torch and Gymnasium.
+"""Cart-pole rollout throughput: the compiled engine against plain eager torch and Gymnasium.
 
-    python -m neuroevo.benchmarks.rollouts [--populations 100 1000 10000 100000] [--steps N]
-                                           [--json out.json]
+    neuroevo bench [--quick] [--populations 100 1000 10000 100000] [--steps N] [--json out.json]
 
-For SinglePole (4-10-1 network) and DoublePole (6-10-1), the paper's networks
-(`BatchedMLP(n, 10, 1, output_scale=10.0)`, weights uniform in [-10, 10], from the paper's
-start states (0, 0, 0.1, 0) and (0, 0, 2.5 deg, 0, 0, 0)), at each population P, in this one
-process and one after the other:
+For SinglePole (4-10-1 network), DoublePole (6-10-1) and `UserPole` (a 4-state plant defined
+in this file the way a user writes one, which the engine has never seen), with the paper's
+networks (`BatchedMLP(n, 10, 1, output_scale=10.0)`, weights uniform in [-10, 10], from the
+paper's start states (0, 0, 0.1, 0) and (0, 0, 2.5 deg, 0, 0, 0)), at each population P, in
+float32 and (the built-in plants) float64, in this one process and one after the other, with
+a progress bar:
 
-- ``engine``: `neuroevo.rollouts.engine.balance_steps_fast` (the fused compiled step, or its eager
+- ``engine``: `neuroevo.rollouts.engine.balance_steps_fast` (the compiled loop, or its eager
   fallback when NEUROEVO_COMPILE=0; the table says which);
 - ``eager``: `neuroevo.rollouts.eager.balance_steps` with the network as the policy (bmm network,
   the plant's own `step`);
-- ``gymnasium`` (single pole only, skipped with a note when gymnasium is not installed):
+- ``gymnasium`` (single pole, float32; skipped with a note when gymnasium is not installed):
   `gymnasium.envs.classic_control.cartpole.CartPoleVectorEnv` (numpy) with `tau = 0.01` (the
   paper's step), stepped with the same batched torch network; Gymnasium's cart-pole takes a
   discrete action, so the action is "push right" where the network's force is positive.
+
+The ratios: the engine over eager and over Gymnasium, over the single pole of the same P and
+dtype (the double pole and the user's plant), and over float32 (the float64 rows).
+``--quick`` measures only P = 100 and 10,000 over 500 steps, without the generation, arm and
+agreement rows.
 
 How throughput is measured: individual-steps/s = P x steps / seconds, one individual
 advanced one step being one individual-step. So that every figure is real work, nobody
@@ -47,9 +53,11 @@ The generation row times one full generation of `recipes/double_pole.toml` (popu
 with the eager path, after a warm-up generation on another random population (so the
 engine's compile is not in it), and reports the balance steps the population reached.
 
-JSON (``--json``): {"machine": {...}, "steps": N, "populations": [...], "compiled": bool,
-"rows": [{"plant", "population", "method", "steps_per_s", "peak_mb", "seconds"}...],
-"ratios": [{"plant", "population", "engine_over_eager", "engine_over_gymnasium"}...],
+JSON (``--json``): {"machine": {... "load_average"}, "steps": N, "populations": [...],
+"compiled": bool, "wall_s",
+"rows": [{"plant", "population", "dtype", "method", "steps_per_s", "peak_mb", "seconds"}...],
+"ratios": [{"plant", "population", "dtype", "engine_over_eager", "engine_over_gymnasium",
+"engine_over_single_pole", "engine_over_float32"}...],
 "first_call_s": {plant: seconds}, "generation": {"engine_s", "eager_s", "first_call_s",
 "best_steps", "mean_steps", "best_steps_eager", "population"}, "arms": [{"recipe",
 "population", "steps", "engine_s", "eager_s", "first_call_s", "max_relative_difference"}...],
@@ -67,14 +75,41 @@ from pathlib import Path
 
 import torch
 
+from tqdm import tqdm
+
 from neuroevo.controllers import BatchedMLP
 from neuroevo.recipe import RECIPES, load_recipe
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, compile_enabled
 from neuroevo.rollouts.eager import balance_steps
 from plants import DoublePole, SinglePole
+from plants._base import CartPole
+
+
+class UserPole(CartPole):
+    """A plant as a user writes one, outside `plants` and unknown to the engine: only
+    `_derivative` and the state metadata. An inverted point mass m on a massless rod of length
+    l, hinged on a cart of mass M, with viscous hinge damping b (Euler-Lagrange equations of
+    the positions (x, 0) and (x + l sin th, l cos th)); the same size as `SinglePole`."""
+
+    n_state, n_inputs, angle_indices = 4, 1, (2,)
+    state_names = ("x", "x_dot", "theta", "theta_dot")
+    M, m, l, g, b = 1.0, 0.1, 0.5, 9.8, 0.01  # noqa: E741
+
+    def _derivative(self, state, u):
+        _, x_dot, theta, theta_dot = state.unbind(-1)
+        sin, cos = torch.sin(theta), torch.cos(theta)
+        hinge = self.b * theta_dot / (self.m * self.l)
+        x_dd = (u + self.m * sin * (self.l * theta_dot**2 - self.g * cos) + self.m * cos * hinge) \
+            / (self.M + self.m * sin**2)
+        theta_dd = (self.g * sin - x_dd * cos - hinge) / self.l
+        return torch.stack((x_dot, x_dd, theta_dot, theta_dd), -1)
+
 
 NO_FAIL = dict(track_limit=1e9, angle_limit=1e6)  # so every individual runs every step
-PLANTS = {"SinglePole": (SinglePole, 0.1), "DoublePole": (DoublePole, math.radians(2.5))}
+PLANTS = {"SinglePole": (SinglePole, 0.1), "DoublePole": (DoublePole, math.radians(2.5)),
+          "UserPole": (UserPole, 0.1)}
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+QUICK = dict(populations=[100, 10000], steps=500)  # --quick: the targets' sizes, no extra rows
 RECIPE = RECIPES / "double_pole.toml"
 ARM_RECIPES = ("arm1_mga.toml", "arm2_mga.toml")
 
@@ -142,11 +177,12 @@ def gymnasium_runner(network, genomes, steps):
     return run
 
 
-def measure(plant_name, size, steps, notes):
-    """Rows for one plant and population: the engine, eager torch and (single pole) gymnasium."""
+def measure(plant_name, size, steps, notes, dtype="float32"):
+    """Rows for one plant, population and dtype: the engine and eager torch, and (single pole,
+    float32) Gymnasium; with the engine's first call (its compile) in seconds."""
     cls, angle = PLANTS[plant_name]
     plant = cls(**NO_FAIL)
-    network, genomes, state0 = population(plant, size, angle=angle)
+    network, genomes, state0 = population(plant, size, angle=angle, dtype=DTYPES[dtype])
     memory_steps = min(steps, 50)
 
     def engine(n=steps):
@@ -158,7 +194,7 @@ def measure(plant_name, size, steps, notes):
         balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, n)
 
     runners = {"engine": engine, "eager": eager}
-    if plant_name == "SinglePole":
+    if plant_name == "SinglePole" and dtype == "float32":
         gym = gymnasium_runner(network, genomes, steps)
         gym_memory = gymnasium_runner(network, genomes, memory_steps)
         if gym is None:
@@ -179,7 +215,7 @@ def measure(plant_name, size, steps, notes):
             peak += torch_peak_bytes(gym_memory)
         else:
             peak = torch_peak_bytes(lambda: run(memory_steps))
-        rows.append({"plant": plant_name, "population": size, "method": method,
+        rows.append({"plant": plant_name, "population": size, "dtype": dtype, "method": method,
                      "steps_per_s": size * steps / seconds, "peak_mb": peak / 2**20,
                      "seconds": seconds})
     return rows, first_call
@@ -269,19 +305,23 @@ def agreement(size=2000, steps=3000):
 
 
 def table(result):
-    by_key = {(r["plant"], r["population"], r["method"]): r for r in result["rows"]}
-    ratio = {(r["plant"], r["population"]): r for r in result["ratios"]}
-    lines = [f"{'plant':10s} {'P':>7s} | {'engine':>9s} {'eager':>9s} {'gym':>9s} (M steps/s) | "
-             f"{'x eager':>7s} {'x gym':>6s} | {'engine':>7s} {'eager':>7s} {'gym':>7s} (peak MB)"]
-    for plant, size in dict.fromkeys((r["plant"], r["population"]) for r in result["rows"]):
-        cells = [by_key.get((plant, size, m)) for m in ("engine", "eager", "gymnasium")]
-        rate = [f"{c['steps_per_s'] / 1e6:9.2f}" if c else f"{'-':>9s}" for c in cells]
-        mem = [f"{c['peak_mb']:7.2f}" if c else f"{'-':>7s}" for c in cells]
-        r = ratio[(plant, size)]
-        over = [f"{r[k]:{w}.1f}" if r[k] is not None else f"{'-':>{w}s}"
-                for k, w in (("engine_over_eager", 7), ("engine_over_gymnasium", 6))]
-        lines.append(f"{plant:10s} {size:7d} | {' '.join(rate)}             | "
-                     f"{' '.join(over)} | {' '.join(mem)}")
+    by_key = {(r["plant"], r["population"], r["dtype"], r["method"]): r for r in result["rows"]}
+    lines = [f"{'plant':10s} {'dtype':7s} {'P':>7s} | {'engine':>8s} {'eager':>7s} {'gym':>6s} "
+             f"(M steps/s) | {'x eager':>7s} {'x gym':>5s} {'x single':>8s} {'x f32':>5s} | "
+             f"{'engine':>7s} {'eager':>7s} {'gym':>7s} (peak MB)"]
+
+    def number(value, width, digits=1):
+        return f"{value:{width}.{digits}f}" if value is not None else f"{'-':>{width}s}"
+
+    for r in result["ratios"]:
+        cells = [by_key.get((r["plant"], r["population"], r["dtype"], m))
+                 for m in ("engine", "eager", "gymnasium")]
+        rate = [number(c and c["steps_per_s"] / 1e6, w, 2) for c, w in zip(cells, (8, 7, 6))]
+        mem = [number(c and c["peak_mb"], 7, 2) for c in cells]
+        over = [number(r[k], w) for k, w in (("engine_over_eager", 7), ("engine_over_gymnasium", 5))] + \
+            [number(r[k], w, 2) for k, w in (("engine_over_single_pole", 8), ("engine_over_float32", 5))]
+        lines.append(f"{r['plant']:10s} {r['dtype']:7s} {r['population']:7d} | {' '.join(rate)}"
+                     f"             | {' '.join(over)} | {' '.join(mem)}")
     gen = result.get("generation")
     if gen:
         lines.append(
@@ -304,10 +344,40 @@ def table(result):
                      f"{row['steps']} steps (by at most {row['largest_difference']})")
     lines.append("engine first call (compile) s: " + ", ".join(
         f"{k} {v:.1f}" for k, v in result["first_call_s"].items()))
+    machine = result["machine"]
+    lines.append(f"{machine['cpu_count']} CPUs, {machine['torch_threads']} torch threads, load "
+                 f"average at the end {', '.join(f'{x:.2f}' for x in machine['load_average'])}")
+    if "wall_s" in result:
+        lines.append(f"bench wall time {result['wall_s']:.0f} s")
     return "\n".join(lines + [f"note: {n}" for n in result["notes"]])
 
 
-def run(populations, steps, *, with_generation=True):
+def cells(populations):
+    """(plant, P, dtype) of every throughput measurement: each plant in float32, the built-in
+    ones in float64 too."""
+    return [(plant, size, dtype) for dtype in DTYPES for plant in PLANTS for size in populations
+            if dtype == "float32" or plant != "UserPole"]
+
+
+def ratios(rows):
+    """Per (plant, P, dtype): the engine over eager, over Gymnasium, over the single pole of
+    the same P and dtype, and (float64) over the same plant in float32."""
+    rates = {(r["plant"], r["population"], r["dtype"], r["method"]): r["steps_per_s"] for r in rows}
+    result = []
+    for plant, size, dtype in dict.fromkeys((r["plant"], r["population"], r["dtype"]) for r in rows):
+        engine = rates[(plant, size, dtype, "engine")]
+        gym = rates.get((plant, size, dtype, "gymnasium"))
+        single = rates.get(("SinglePole", size, dtype, "engine"))
+        float32 = rates.get((plant, size, "float32", "engine")) if dtype != "float32" else None
+        result.append({"plant": plant, "population": size, "dtype": dtype,
+                       "engine_over_eager": engine / rates[(plant, size, dtype, "eager")],
+                       "engine_over_gymnasium": engine / gym if gym else None,
+                       "engine_over_single_pole": engine / single if single else None,
+                       "engine_over_float32": engine / float32 if float32 else None})
+    return result
+
+
+def run(populations, steps, *, with_generation=True, progress=True):
     notes = set()
     compiled = compile_enabled()
     probe = RolloutStats()
@@ -316,25 +386,17 @@ def run(populations, steps, *, with_generation=True):
     if not probe.compiled:
         notes.add("the engine ran its eager fallback (NEUROEVO_COMPILE=0 or compile failed)")
     rows, first_call = [], {}
-    for plant_name in PLANTS:
-        for size in populations:
-            new_rows, first = measure(plant_name, size, steps, notes)
-            rows += new_rows
-            first_call[plant_name] = max(first_call.get(plant_name, 0.0), first)
-    rates = {(r["plant"], r["population"], r["method"]): r["steps_per_s"] for r in rows}
-    ratios = []
-    for plant_name, size in dict.fromkeys((r["plant"], r["population"]) for r in rows):
-        engine = rates[(plant_name, size, "engine")]
-        gym = rates.get((plant_name, size, "gymnasium"))
-        ratios.append({"plant": plant_name, "population": size,
-                       "engine_over_eager": engine / rates[(plant_name, size, "eager")],
-                       "engine_over_gymnasium": engine / gym if gym else None})
+    for plant_name, size, dtype in tqdm(cells(populations), desc="neuroevo bench", unit="cell",
+                                        disable=not progress):
+        new_rows, first = measure(plant_name, size, steps, notes, dtype)
+        rows += new_rows
+        first_call[f"{plant_name} {dtype}"] = max(first_call.get(f"{plant_name} {dtype}", 0.0), first)
     result = {
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-                    "torch": torch.__version__},
+                    "torch": torch.__version__, "load_average": os.getloadavg()},
         "steps": steps, "populations": list(populations), "compiled": probe.compiled and compiled,
-        "rows": rows, "ratios": ratios, "first_call_s": first_call,
+        "rows": rows, "ratios": ratios(rows), "first_call_s": first_call,
         "generation": generation() if with_generation else None,
         "arms": arms() if with_generation else None,
         "agreement": agreement() if with_generation else None,
@@ -344,14 +406,21 @@ def run(populations, steps, *, with_generation=True):
 
 
 def main(argv=None):
+    started = time.perf_counter()
     parser = argparse.ArgumentParser(prog="neuroevo bench", description=__doc__.split("\n")[0])
     parser.add_argument("--populations", type=int, nargs="+", default=[100, 1000, 10000, 100000])
     parser.add_argument("--steps", type=int, default=1000, help="horizon of each timed rollout")
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
     parser.add_argument("--no-generation", action="store_true",
-                        help="skip the generation row and the arm rows")
+                        help="skip the generation, arm and agreement rows")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"populations {QUICK['populations']}, {QUICK['steps']} steps, "
+                             "no generation, arm or agreement rows")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.populations, args.steps, args.no_generation = QUICK["populations"], QUICK["steps"], True
     result = run(args.populations, args.steps, with_generation=not args.no_generation)
+    result["wall_s"] = time.perf_counter() - started
     print(table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -1,4 +1,4 @@
-"""A fast rollout engine: the whole closed-loop step of a population fused into one kernel.
+"""The compiled rollout engine: a population's whole closed loop in one compiled loop.
 
 - `balance_steps_fast(plant, network, genomes, state0, max_steps)` returns what
   `neuroevo.rollouts.eager.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0,
@@ -7,82 +7,56 @@
   torque_scale=...)` returns what `neuroevo.rollouts.eager.tracking_error` returns for the policy
   e -> network(genomes, e) * torque_scale: the integral of the arm fitness, eq. (20).
 
-`network` is a `BatchedMLP` and `genomes` its (P, n_weights) population.
+`plant` is any plant of the plant protocol (`plants._base.ODEPlant`: `step`, and for the
+cart-poles `failed`), built in or a user's: the engine calls the plant's own `step` and
+`failed`, so the physics is stated once, in the plant's `_derivative`. `network` is a batched
+controller: one with `kernel_weights`/`kernel_forward` (`BatchedMLP`) is called through them,
+any other as `network(genomes, x)`; `genomes` is its (P, n_weights) population.
 
-How it is fast (docs/design.md, section 4: per-call overhead, not arithmetic, dominates at the
-paper's population of 100; on this machine a compiled call costs about 26 us whatever it
-does):
+How it is fast (docs/design.md, section 4: at the paper's population of 100 the cost is per
+call, not per row):
 
-- One step of the closed loop (network, plant dynamics and integrator, failure test, alive
-  mask and step count, or the tracking errors and their integral) is written with
-  elementwise operations on (P,) tensors, one per state component, weight and hidden unit,
-  and `torch.compile` turns it into a single loop over the population (one C++ or Triton
-  kernel). The network is explicit sums over its inputs and hidden units, which fuse, not
-  `baddbmm`, which does not; its weights are laid out once per call (`kernel_weights`) so
-  every row the kernel reads is contiguous.
-- `STEPS_PER_CALL` steps are unrolled in one compiled call (the overhead is per call).
-- The network's activation, eq. (15), is computed as printed, 2 / (1 + e^-a) - 1, with an
-  exponential written in arithmetic (`_exp`) that the compiler inlines: a library `tanh` or
-  `exp` is a function call, around which every vector register is saved and restored
-  (tanh -> library exp: 1.6x on the step; library exp -> `_exp`: 1.7x more).
-- The cart-pole loop tests for survivors only every `check_every` steps (the one
-  device-to-host sync) and stops when none is left; at each test, when at most `SHRINK` of
-  the batch is alive, it compacts the batch to the survivors (padded to a multiple of
-  `ALIGN`), so failed individuals stop costing work.
-- A whole population runs a kernel compiled for its exact size; compacted (and padded tiny)
-  batches run one compiled for any size (`_Kernel`). torch caches the compiled code on disk:
-  a first call compiles (20 to 80 s on this machine for the paper's networks, two kernels
-  for a run that compacts), a first call in a later process traces and loads (2 to 6 s).
+- The loop is `torch._higher_order_ops.while_loop` inside one `torch.compile`d function, so one
+  Python call runs hundreds of steps; each iteration unrolls `STEPS_PER_CALL` derivative
+  evaluations' worth of steps (5 Euler steps, 1 RK4 step: the compile time grows with the
+  unrolled graph). The cart-pole loop also stops once nobody is alive.
+- The plants and controllers are written on (P, n) tensors; the graph pass of
+  `neuroevo.rollouts.columns` rewrites the traced graph so that every (P, n) intermediate
+  becomes n (P,) columns, and the loop body compiles into one vectorized loop over the
+  population. `BatchedMLP.kernel_forward` is the network as explicit sums (a batched matrix
+  product would be a library call each step) with an inlined float32 exp.
+- The host counts survivors after 50 steps, then 100, 200, ... (up to MAX_CHECK); at each count
+  a batch of at least COMPACT_FROM rows is compacted to its survivors (padded to a multiple of
+  ALIGN) when that drops at least half of it, so failed individuals stop costing work.
+- Compiles: a whole population runs a kernel compiled for its size (one thread below
+  `_Kernel.SMALL` rows, where starting threads costs more than it saves); a smaller batch (the
+  champion's one-row test) is padded to a compiled size at most `_Kernel.PAD_TO` times larger;
+  compacted batches run one compile for any size. Inductor's on-disk cache keeps the compiled
+  code for later processes.
 
-Measured on the 2-core development machine, float32, the paper's networks (the benchmark
-`python -m neuroevo.benchmarks.rollouts` gives the throughput table):
+Measured on the 2-core development machine (torch 2.13 CPU, float32, the paper's 4-10-1 network
+on `SinglePole`, nobody failing, M individual-steps/s; `neuroevo bench` prints the full table):
+P = 100: 19.1 (the previous engine, 5 steps a Python call, no graph pass: 6.2); P = 10,000:
+113 (76). Steps per iteration 1 / 2 / 5: 7.2 / 13.5 / 19.1 at P = 100 and 75 / 99 / 113 at
+P = 10,000, with first compiles of 10 / 15 / 31 s. A while_loop compiled for any size instead
+of the exact one: 13.4 and 83. Without the graph pass, the plant's own step compiled as written
+ran at 4.5 and 23. First call of a kernel: 30 to 45 s cold, 5 s from the disk cache.
 
-- steps per call (SinglePole, P = 100 / 10,000, M individual-steps/s on 2 threads): 2:
-  4.0 / 42; 3: 5.4 / 34; 4: 6.3-7.5 / 42-53; 5: 7.0-7.4 / 44-49; 6: 7.9 / 38; 8: 7.6 / 41;
-  10: 9.8 / 39 (before `_exp`, which raised 5 to 8.6-9.0 / 78). A first compile takes about
-  twice as long at 5 as at 1 (42 against 18 s) and again twice at 10, so 5 it is.
-- compaction (SinglePole, 2 threads, `shrink` 0 against 0.5): P = 100 with one controller
-  that balances 20,000 steps: 470 against 221 ms; P = 1,000, the same: 614 against 242 ms;
-  P = 10,000 of the paper's random controllers, one of which balances 100,000 steps: 14.7
-  against 1.3 s. It pays at every size: on.
-- the arms (P = 100, 1,000 steps, the recipes' settings): the eager fitness takes 93 ms
-  (one link) and 179 ms (two links) a generation, the fused one 9 and 12 ms: 10x and 15x,
-  far beyond the 1.5x that would make it not worth having.
-
-Supported plants: the fused formulas cover `plants.SinglePole`, `plants.DoublePole`,
-`plants.OneLinkArm` and `plants.TwoLinkArm` (matched by class, so a subclass that changes
-the physics is not mistaken for its parent), either integrator; any other plant runs the
-same compiled loop around its own `step` (and `failed`).
-
-Agreement with the eager path: the formulas are the plants' expressions in the plants'
-order (run eagerly they equal `plant.step` bit for bit, which tests/test_engine.py checks),
-but compiled code computes sin and cos with other library routines than eager torch, and the
-activation as 2 / (1 + e^-a) - 1 rather than tanh(a / 2), so states agree to round-off, not
-to the bit. The failure steps are then identical unless the closed loop amplifies round-off:
-the paper's random controllers (weights in [-10, 10]) are high-gain and make the Euler loop
-chaotic, and there a few-ulp difference can move a failure by some steps, as would running
-the eager code on another CPU or perturbing one weight by an ulp (`neuroevo bench`'s
-agreement rows, 2,000 such controllers, 3,000 steps, float32: single pole none, double pole
-56, by up to 42 steps). Measured earlier on 3 x 2,000 such
-random controllers over 3,000 steps, failure steps that differ from `balance_steps`: single
-pole 6 in 6,000 (float32), 1 (float64); double pole 186 (float32), 7 (float64); on moderate
-controllers (weights in [-1, 1], the tests' populations) none. The two-link arm's tracking
-error is as sensitive: on the recipe's random population the largest relative difference
-(0.1 in float32, 1e-4 in float64) equals what one ulp on every weight does to the eager
-error itself (0.09 and 1e-4).
-
-What that means for a search: a GA selects on these failure times, so once one differs the
-two runs breed different populations. The 10-seed double-pole study of the README
-(recipes/double_pole.toml, MGA, seeds 0-9) solves every seed both ways, at generations
-93 [80, 138] (median [quartiles]) with the eager rollout and 131.5 [116, 151] fused. That is
-why the tasks use this engine only when a recipe asks for it (``[task] rollout = "fused"``):
-the default, eager, reproduces the README's figures exactly.
+Agreement with the eager path: the same operations in the same order, but compiled code
+computes sin, cos and exp with other routines than eager torch, and the network's activation as
+2 / (1 + e^-a) - 1 rather than tanh(a / 2), so states agree to round-off, not to the bit. The
+failure steps are then identical unless the closed loop amplifies round-off, as the paper's
+random high-gain controllers (weights in [-10, 10]) do: there a few-ulp difference can move a
+failure by some steps, as running the eager code on another CPU or perturbing one weight by an
+ulp would (`neuroevo bench`'s agreement rows). The two-link arm's tracking error on a random
+population is as sensitive (`tests/test_engine.py` pins it).
 
 Compilation is skipped and the plain eager path used instead (the network's `baddbmm` and
 the plant's own `step`, exactly `balance_steps`'s and `tracking_error`'s arithmetic) when
 the environment variable NEUROEVO_COMPILE is "0" (or "false", "no", "off"), when
-`compile=False` is passed, or, with a warning, when compiling or running the compiled kernel
-fails (the failure is remembered: no retry in the process).
+`compile=False` is passed, or when compiling or running the compiled kernel fails: then one
+line of warning names the log file that holds the compiler's whole output
+(`compile_log_path()`), and the failure is remembered (no retry in the process).
 """
 from __future__ import annotations
 
@@ -105,8 +79,9 @@ from neuroevo.rollouts.eager import advance, tracking_error
 
 COMPILE_ENV = "NEUROEVO_COMPILE"
 COMPILE_LOG_ENV = "NEUROEVO_COMPILE_LOG"  # where a compile failure's full text goes
-STEPS_PER_CALL = 5  # steps unrolled in one compiled call
+STEPS_PER_CALL = 5  # derivative evaluations unrolled in one loop iteration
 SHRINK = 0.5  # compact the cart-pole batch when at most this fraction of it is alive
+COMPACT_FROM = 512  # ... if it has at least this many rows (compiled; eager: always)
 MAX_CHECK = 1600  # the longest interval between survivor counts, in steps
 ALIGN = 16  # compacted and tiny batches are padded to a multiple of this many individuals
 ROLLOUTS = ("eager", "fused")  # the tasks' `rollout` setting: neuroevo.rollouts.eager, or this engine
@@ -125,8 +100,8 @@ def compile_log_path() -> Path:
 
 class RolloutStats:
     """What one fast rollout did: `steps` simulated (for the cart-poles the loop's length, a
-    multiple of the check interval unless it reached `max_steps`), `calls` of the step
-    function (compiled calls, or eager steps), `batch_sizes` after each compaction, and
+    sum of check intervals unless it reached `max_steps`), `calls` of the step function
+    (compiled calls, or eager steps), `batch_sizes` after each compaction, and
     whether the compiled kernel ran (`compiled`)."""
 
     def __init__(self):
@@ -226,20 +201,31 @@ class _Kernel:
 
     MAX_STATIC = 4
     SMALL = 1024
+    PAD_TO = 128
 
     def __init__(self, fn, size):
-        options = {"post_grad_custom_pre_pass": SplitColumns()}
+        # while_loop graphs are left out of inductor's on-disk graph cache unless marked; the
+        # cache key hashes the loop's subgraphs, so a changed plant or controller is a new key
+        options = {"post_grad_custom_pre_pass": SplitColumns(), "unsafe_marked_cacheable_functions":
+                   {"torch.ops.higher_order.while_loop": torch.__version__}}
         static = dict(options, **({"cpp.threads": 1} if size < self.SMALL else {}))
         self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=static)
-        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=options)
+        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=static)
         self.sizes = set()
 
-    def for_batch(self, size: int, whole: bool):
-        """The compiled function for a batch of `size`: static for a whole population."""
-        if whole and (size in self.sizes or len(self.sizes) < self.MAX_STATIC):
-            self.sizes.add(size)
-            return self.static
-        return self.dynamic
+    def for_batch(self, size: int):
+        """(compiled function, rows) for a population of `size`: the static compile for
+        `rows` >= `size` rows, the population padded to them. A size already compiled, or a
+        compiled size at most PAD_TO times as large (so the champion's one-row test reuses the
+        population's kernel), else a new static compile (at least ALIGN rows: no size-1
+        specialization), or the dynamic one once MAX_STATIC sizes are taken."""
+        fits = [n for n in self.sizes if size <= n <= max(self.PAD_TO * size, ALIGN)]
+        if fits:
+            return self.static, min(fits)
+        if len(self.sizes) < self.MAX_STATIC:
+            self.sizes.add(max(size, ALIGN))
+            return self.static, max(size, ALIGN)
+        return self.dynamic, max(size, ALIGN)
 
     def dynamic(self, columns, *args):
         """The dynamic compile; the batch is the first dimension of the state's columns and
@@ -302,8 +288,12 @@ def _run_compiled(key, run, stats):
         return _FAILED
 
 
-def _steps_per_call(steps_per_call):
-    steps_per_call = STEPS_PER_CALL if steps_per_call is None else int(steps_per_call)
+def _steps_per_call(steps_per_call, plant):
+    """The steps unrolled in one loop iteration: given, or STEPS_PER_CALL derivative evaluations'
+    worth (5 Euler steps, one RK4 step), since the compile time grows with the unrolled graph."""
+    evaluations = (4 if getattr(plant, "integrator", "") == "rk4" else 1) * getattr(plant, "substeps", 1)
+    steps_per_call = max(1, STEPS_PER_CALL // evaluations) if steps_per_call is None else \
+        int(steps_per_call)
     if steps_per_call < 1:
         raise ValueError(f"steps_per_call must be at least 1, got {steps_per_call}")
     return steps_per_call
@@ -323,6 +313,8 @@ def _check_population(network, genomes, state0, n_inputs, n_outputs, n_state):
 
 def _padded(size, *tensors):
     """The tensors with copies of their first row appended, up to `size` rows."""
+    if all(len(t) == size for t in tensors):
+        return tensors
     return tuple(torch.cat((t, t[:1].expand(size - len(t), *t.shape[1:]))) for t in tensors)
 
 
@@ -332,9 +324,8 @@ class _FusedBatch:
     """The current cart-pole batch in the kernel's layout (the state's columns, the
     controller's `kernel_weights`), advanced by the compiled kernel, one call per advance."""
 
-    def __init__(self, kernel, network, genomes, state0, whole):
-        self.kernel, self.calls = kernel, 0
-        self.step_fn = kernel.for_batch(len(genomes), whole)
+    def __init__(self, kernel, step_fn, network, genomes, state0):
+        self.kernel, self.step_fn, self.calls = kernel, step_fn, 0
         self.weights = _controller(network)[0](genomes)
         self.columns = tuple(c.clone() for c in state0.unbind(-1))
 
@@ -345,7 +336,7 @@ class _FusedBatch:
         return alive, count
 
     def keep(self, index):
-        self.step_fn = self.kernel.for_batch(len(index), whole=False)
+        self.step_fn = self.kernel.dynamic
         self.columns = tuple(c[index] for c in self.columns)
         self.weights = tuple(w[..., index] for w in self.weights)
 
@@ -404,29 +395,32 @@ def balance_steps_fast(
         raise ValueError(
             f"need max_steps >= 0 and check_every >= 1, got {max_steps}, {check_every}")
     _check_population(network, genomes, state0, plant.n_state, 1, plant.n_state)
-    steps_per_call = _steps_per_call(steps_per_call)
-    shrink = SHRINK if shrink is None else float(shrink)
+    steps_per_call = _steps_per_call(steps_per_call, plant)
     stats = RolloutStats() if stats is None else stats
     genomes, state0, size = genomes.detach(), state0.detach(), len(genomes)
     kernel = None
     if compile_enabled() if compile is None else compile:
         key, kernel = _kernel("cart_pole", plant, network, steps_per_call, genomes, size)
     if kernel is not None:
+        # a small batch is not worth the compaction kernel's compile (module docstring)
+        compiled_shrink = (SHRINK if size >= COMPACT_FROM else 0.0) if shrink is None else float(shrink)
+
         def run():
-            # a tiny population is padded with failed copies: no size-1 specialization
-            g, s = _padded(ALIGN, genomes, state0) if size < ALIGN else (genomes, state0)
+            step_fn, rows = kernel.for_batch(size)
+            g, s = _padded(rows, genomes, state0)  # padded with failed copies
             alive = ~plant.failed(s)
             alive[size:] = False
             check = -(-check_every // steps_per_call) * steps_per_call
-            batch = _FusedBatch(kernel, network, g, s, whole=size >= ALIGN)
-            return _run(batch, alive, max_steps, check, shrink, return_state, stats)
+            batch = _FusedBatch(kernel, step_fn, network, g, s)
+            return _run(batch, alive, max_steps, check, compiled_shrink, return_state, stats)
 
         result = _run_compiled(key, run, stats)
         if result is not _FAILED:
             steps, state = result
             return (steps[:size], state[:size]) if return_state else steps[:size]
     steps, state = _run(_EagerBatch(plant, network, genomes, state0), ~plant.failed(state0),
-                        max_steps, check_every, shrink, return_state, stats)
+                        max_steps, check_every, SHRINK if shrink is None else float(shrink),
+                        return_state, stats)
     return (steps, state) if return_state else steps
 
 
@@ -506,7 +500,7 @@ def tracking_error_fast(
         tuple(float(s) for s in torque_scale)
     if len(scale) != n_joints:
         raise ValueError(f"torque_scale needs 1 or {n_joints} values, got {len(scale)}")
-    steps_per_call = _steps_per_call(steps_per_call)
+    steps_per_call = _steps_per_call(steps_per_call, plant)
     stats = RolloutStats() if stats is None else stats
     genomes, state0, size = genomes.detach(), state0.detach(), len(genomes)
     kernel = None
@@ -537,9 +531,8 @@ def _fused_tracking(kernel, steps, network, genomes, state0, q_desired, qd_desir
     if tuple(q_desired.shape) != expected or tuple(qd_desired.shape) != expected:
         raise ValueError(f"q_desired and qd_desired must have shape {expected}, "
                          f"got {tuple(q_desired.shape)} and {tuple(qd_desired.shape)}")
-    step_fn = kernel.for_batch(len(genomes), whole=len(genomes) >= ALIGN)
-    if len(genomes) < ALIGN:
-        genomes, state0 = _padded(ALIGN, genomes, state0)
+    step_fn, rows = kernel.for_batch(len(genomes))
+    genomes, state0 = _padded(rows, genomes, state0)
     rows = -(-n_steps // steps) * steps
     # the path, padded to whole iterations (the padding rows are masked off by n_steps)
     q_path, qd_path = (torch.cat((p.to(state0), p.new_zeros(rows - n_steps, n_joints).to(state0)))

@@ -53,8 +53,9 @@ class ArmTask:
     black_box: bool = setting(False)
     encoder_resolution: float = setting(0.0, 0, 1, unit="rad")  # 0 reads exact angles and rates
     model_mass_factor: float = setting(1.0, 0, 1000, lo_open=True)  # nominal model's link masses / the true plant's
-    # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
-    rollout: str = setting("eager", choices=ROLLOUTS)
+    # "fused" (neuroevo.rollouts.engine, compiled; eager where compiling is off or fails) or
+    # "eager" (neuroevo.rollouts.eager, the reference)
+    rollout: str = setting("fused", choices=ROLLOUTS)
 
     genome = "real"
 

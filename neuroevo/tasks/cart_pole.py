@@ -60,8 +60,9 @@ class CartPoleTask:
     integrator: str = setting("euler", choices=tuple(INTEGRATORS))
     dtype: str = setting("float32", choices=DTYPES)
     figure_steps: int = setting(1000, 1, MAX_STEPS)  # length of the plotted trajectory of the best controller
-    # "eager" (neuroevo.rollouts.eager) or "fused" (neuroevo.rollouts.engine)
-    rollout: str = setting("eager", choices=ROLLOUTS)
+    # "fused" (neuroevo.rollouts.engine, compiled; eager where compiling is off or fails) or
+    # "eager" (neuroevo.rollouts.eager, the reference)
+    rollout: str = setting("fused", choices=ROLLOUTS)
     cart_friction: float = setting(0.0, 0, 1000, unit="N")  # the double pole's mu_c
     pole_friction: float = setting(0.0, 0, 1000, unit="N m s")  # the double pole's mu_p
     substeps: int = setting(1, 1, 1000)  # integration steps of dt per network action (double pole)
