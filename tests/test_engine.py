@@ -105,8 +105,8 @@ def test_a_row_does_not_depend_on_the_rest_of_its_batch():
 
 @pytest.mark.slow  # compiles
 def test_the_loop_exits_early_once_everyone_has_failed():
-    """The paper's random controllers all fail within a few hundred steps: the loop stops at
-    the first check after the last failure, not at max_steps."""
+    """The paper's random controllers all fail within a few hundred steps: the compiled loop
+    stops at the end of the iteration of the last failure, not at max_steps."""
     plant = SinglePole()
     network = BatchedMLP(4, 3, 1, output_scale=10.0)
     generator = torch.Generator().manual_seed(0)
@@ -115,11 +115,10 @@ def test_the_loop_exits_early_once_everyone_has_failed():
     stats = RolloutStats()
     steps = balance_steps_fast(plant, network, genomes, state0, 100_000, check_every=50,
                                stats=stats, **SMALL)
-    last = int(steps.max())
-    checks = [50 * (2**k - 1) for k in range(1, 6)]  # after 50, 150, 350, ... steps
+    last = int(steps.max())  # the last failure is at step last + 1
     assert stats.compiled and last < 1000
-    assert stats.steps == min(c for c in checks if c > last)  # the first check after the last failure
-    assert stats.calls == checks.index(stats.steps) + 1  # one compiled call a check
+    assert stats.steps == -(-(last + 1) // 2) * 2  # the end of that loop iteration (2 steps)
+    assert stats.calls == 1  # no compaction for 64 rows: one call, which stops by itself
 
 
 class PointMassPole(CartPole):

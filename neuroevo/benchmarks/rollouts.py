@@ -109,7 +109,7 @@ NO_FAIL = dict(track_limit=1e9, angle_limit=1e6)  # so every individual runs eve
 PLANTS = {"SinglePole": (SinglePole, 0.1), "DoublePole": (DoublePole, math.radians(2.5)),
           "UserPole": (UserPole, 0.1)}
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-QUICK = dict(populations=[100, 10000], steps=500)  # --quick: the targets' sizes, no extra rows
+QUICK = dict(populations=[100, 10000], steps=2000)  # --quick: the targets' sizes, no extra rows
 RECIPE = RECIPES / "double_pole.toml"
 ARM_RECIPES = ("arm1_mga.toml", "arm2_mga.toml")
 

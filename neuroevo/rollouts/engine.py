@@ -152,8 +152,8 @@ def _cart_pole_kernel(plant, network, steps):
             return i + 1, _columns(state), alive, count
 
         start = torch.zeros((), dtype=torch.int64, device=alive.device)
-        _, columns, alive, count = while_loop(cond, body, (start, columns, alive, count))
-        return columns, alive, count
+        iterations, columns, alive, count = while_loop(cond, body, (start, columns, alive, count))
+        return columns, alive, count, iterations
 
     return kernel
 
@@ -324,16 +324,18 @@ class _FusedBatch:
     """The current cart-pole batch in the kernel's layout (the state's columns, the
     controller's `kernel_weights`), advanced by the compiled kernel, one call per advance."""
 
-    def __init__(self, kernel, step_fn, network, genomes, state0):
-        self.kernel, self.step_fn, self.calls = kernel, step_fn, 0
+    def __init__(self, kernel, step_fn, steps, network, genomes, state0):
+        self.kernel, self.step_fn, self.steps, self.calls = kernel, step_fn, steps, 0
         self.weights = _controller(network)[0](genomes)
         self.columns = tuple(c.clone() for c in state0.unbind(-1))
 
     def advance(self, alive, count, n_steps):
+        """Up to `n_steps` steps (fewer once nobody is alive); returns the steps run too."""
         n = torch.tensor(n_steps, device=alive.device)
-        self.columns, alive, count = self.step_fn(self.columns, alive, count, self.weights, n)
+        self.columns, alive, count, iterations = self.step_fn(self.columns, alive, count,
+                                                              self.weights, n)
         self.calls += 1
-        return alive, count
+        return alive, count, min(int(iterations) * self.steps, n_steps)
 
     def keep(self, index):
         self.step_fn = self.kernel.dynamic
@@ -356,7 +358,7 @@ class _EagerBatch:
         self.calls += n_steps
         policy = lambda state: self.network(self.genomes, state).squeeze(-1)  # noqa: E731
         self.state, alive, count = advance(self.plant, policy, self.state, alive, count, n_steps)
-        return alive, count
+        return alive, count, n_steps
 
     def keep(self, index):
         self.state, self.genomes = self.state[index], self.genomes[index]
@@ -411,7 +413,7 @@ def balance_steps_fast(
             alive = ~plant.failed(s)
             alive[size:] = False
             check = -(-check_every // steps_per_call) * steps_per_call
-            batch = _FusedBatch(kernel, step_fn, network, g, s)
+            batch = _FusedBatch(kernel, step_fn, steps_per_call, network, g, s)
             return _run(batch, alive, max_steps, check, compiled_shrink, return_state, stats)
 
         result = _run_compiled(key, run, stats)
@@ -437,18 +439,20 @@ def _survivor_index(alive, n_alive, shrink):
 def _run(batch, alive, max_steps, check_every, shrink, return_state, stats):
     """The loop: advance `check_every` steps, count the survivors (the one host sync), stop
     when none is left, compact the batch when few are, repeat with twice the interval (up to
-    MAX_CHECK steps). Returns the counts and (with
+    MAX_CHECK steps); without compaction (`shrink` 0), one advance of `max_steps`, since the
+    compiled loop stops by itself once nobody is alive. Returns the counts and (with
     `return_state`, else None) the states, both in the population's order."""
     small = max_steps < 2**31  # int32 counts are cheaper in the kernel
     count = torch.zeros(alive.shape, dtype=torch.int32 if small else torch.long,
                         device=alive.device)
     counts = states = index = None  # index: where the batch sits in the population
-    done, n_alive, interval = 0, int(alive.sum()), check_every
+    done, n_alive = 0, int(alive.sum())
+    interval = check_every if shrink > 0 else max_steps
     while done < max_steps and n_alive > 0:
         n = min(interval, max_steps - done)
         interval = min(2 * interval, max(check_every, MAX_CHECK))  # most fail early: test often then
-        alive, count = batch.advance(alive, count, n)
-        done += n
+        alive, count, ran = batch.advance(alive, count, n)
+        done += ran
         n_alive = int(alive.sum())
         keep = _survivor_index(alive, n_alive, shrink) if done < max_steps else None
         if keep is not None:
