@@ -230,7 +230,9 @@ class _Kernel:
     def dynamic(self, columns, *args):
         """The dynamic compile; the batch is the first dimension of the state's columns and
         of the per-individual tensors after them, the last of the weights."""
-        tensors = [(c, 0) for c in columns] + [(t, 0) for t in args if isinstance(t, Tensor)]
+        rows = len(columns[0])
+        tensors = [(c, 0) for c in columns] + [
+            (t, 0) for t in args if isinstance(t, Tensor) and t.dim() > 0 and len(t) == rows]
         weights = next(a for a in args if isinstance(a, tuple))
         for tensor, dim in tensors + [(w, w.dim() - 1) for w in weights]:
             torch._dynamo.maybe_mark_dynamic(tensor, dim)
