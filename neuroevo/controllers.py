@@ -27,27 +27,24 @@ def bipolar_sigmoid(x):
 # polynomial in r, times 2^n made from its bits. Measured against float64's exp on [-60, 60]: at
 # most 0.66 epsilon of relative error (torch.exp's own: 0.51). In float64 the same construction
 # compiled into a scalar conversion of n: the library exp was 2.7x faster (SinglePole, P = 10,000).
-_EXP = {
-    torch.float32: (0.693145751953125, 1.428606765330187e-06, 23, 127, torch.int32,
-                    (1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2,
-                     1.6666665459e-1, 5.0000001201e-1)),
-}
+_LN2_HI, _LN2_LO = 0.693145751953125, 1.428606765330187e-06
+_EXPF_COEFFICIENTS = (1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2,
+                      1.6666665459e-1, 5.0000001201e-1)
 
 
 def inlined_exp(x: Tensor) -> Tensor:
     """float32: exp(x) for |x| <= 60, exp(+-60) beyond (so the bipolar sigmoid is still exactly
     the -1 or 1 the true exponential gives), NaN for NaN; torch.exp for other dtypes."""
-    if x.dtype not in _EXP:
+    if x.dtype != torch.float32:
         return torch.exp(x)
-    ln2_hi, ln2_lo, bits, bias, int_type, coefficients = _EXP[x.dtype]
     x = x.clamp(-60.0, 60.0)
     n = torch.round(x * 1.4426950408889634)  # x / ln 2
-    r = (x - n * ln2_hi) - n * ln2_lo
-    p = coefficients[0]
-    for c in coefficients[1:]:
+    r = (x - n * _LN2_HI) - n * _LN2_LO
+    p = _EXPF_COEFFICIENTS[0]
+    for c in _EXPF_COEFFICIENTS[1:]:
         p = p * r + c
     p = p * (r * r) + r + 1.0
-    return p * ((n.to(int_type) + bias) << bits).view(x.dtype)  # times 2^n
+    return p * ((n.to(torch.int32) + 127) << 23).view(torch.float32)  # times 2^n
 
 
 class BatchedMLP:

@@ -25,9 +25,10 @@ call, not per row):
   becomes n (P,) columns, and the loop body compiles into one vectorized loop over the
   population. `BatchedMLP.kernel_forward` is the network as explicit sums (a batched matrix
   product would be a library call each step) with an inlined float32 exp.
-- The host counts survivors after 50 steps, then 100, 200, ... (up to MAX_CHECK); at each count
-  a batch of at least COMPACT_FROM rows is compacted to its survivors (padded to a multiple of
-  ALIGN) when that drops at least half of it, so failed individuals stop costing work.
+- A batch of at least COMPACT_FROM rows is compacted to its survivors (padded to a multiple of
+  ALIGN) when that drops at least half of it, so failed individuals stop costing work: the
+  host counts its survivors after 50 steps, then 100, 200, ... (up to MAX_CHECK). A smaller
+  batch runs its whole rollout in one call.
 - Compiles: a whole population runs a kernel compiled for its size (one thread below
   `_Kernel.SMALL` rows, where starting threads costs more than it saves); a smaller batch (the
   champion's one-row test) is padded to a compiled size at most `_Kernel.PAD_TO` times larger;
@@ -93,14 +94,14 @@ def compile_enabled() -> bool:
 
 
 def compile_log_path() -> Path:
-    """The file a compile failure is written to: $NEUROEVO_COMPILE_LOG (a run sets it to its
-    folder's compile.log), else neuroevo-compile.log in the temporary directory."""
+    """The file a compile failure is written to: $NEUROEVO_COMPILE_LOG, else
+    neuroevo-compile.log in the temporary directory."""
     return Path(os.environ.get(COMPILE_LOG_ENV) or Path(tempfile.gettempdir()) / "neuroevo-compile.log")
 
 
 class RolloutStats:
-    """What one fast rollout did: `steps` simulated (for the cart-poles the loop's length, a
-    sum of check intervals unless it reached `max_steps`), `calls` of the step function
+    """What one fast rollout did: `steps` simulated (for the cart-poles the loop's length:
+    until the last failure's iteration, check or `max_steps`), `calls` of the step function
     (compiled calls, or eager steps), `batch_sizes` after each compaction, and
     whether the compiled kernel ran (`compiled`)."""
 
@@ -193,7 +194,7 @@ class _Kernel:
     for their exact size, which is fully fused and uses every thread; compacted and padded
     batches get one compile for every size, the population dimension of their arguments
     marked dynamic, which saves a recompile per size. Both run the graph pass of
-    `neuroevo.rollouts.columns`. A population under SMALL runs on one thread: below it
+    `neuroevo.rollouts.columns`. A population under SMALL runs both on one thread: below it
     the threads cost more to start and join each iteration than they save.
 
     Each compiled function gets its own copy of the code object: torch.compile keeps its
@@ -208,9 +209,10 @@ class _Kernel:
         # cache key hashes the loop's subgraphs, so a changed plant or controller is a new key
         options = {"post_grad_custom_pre_pass": SplitColumns(), "unsafe_marked_cacheable_functions":
                    {"torch.ops.higher_order.while_loop": torch.__version__}}
-        static = dict(options, **({"cpp.threads": 1} if size < self.SMALL else {}))
-        self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=static)
-        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=static)
+        if size < self.SMALL:
+            options["cpp.threads"] = 1
+        self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
+        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=options)
         self.sizes = set()
 
     def for_batch(self, size: int):
