@@ -72,6 +72,14 @@ class BatchedMLP:
         self.n_features = n_hidden or n_inputs  # what the output layer sees
         self.n_weights = self.n_hidden_weights + (self.n_features + 1) * n_outputs
 
+    def bias_mask(self):
+        """(n_weights,) bool: True at the weights that multiply a bias node (the last row of
+        each matrix)."""
+        mask = torch.zeros(self.n_weights, dtype=torch.bool)
+        mask[self.n_hidden_weights - self.n_hidden:self.n_hidden_weights] = True
+        mask[self.n_weights - self.n_outputs:] = True
+        return mask
+
     def unflatten(self, genome):
         """Split ``(P, n_weights)`` genomes into ``(P, n_inputs + 1, n_hidden)`` and
         ``(P, n_features + 1, n_outputs)`` weight matrices (views, no copy; the first is empty

@@ -289,3 +289,23 @@ def test_the_damping_task_is_solved_only_by_a_champion_passing_the_long_test(mon
                               generalization_threshold=threshold, dtype="float64")
         assert strict.solved(good, 0.0) == passes
         assert strict.metrics(good) == {"champion_steps": 300, "champion_generalization": 150}
+
+
+def test_a_network_without_bias_holds_only_the_input_weights_and_is_odd():
+    """``bias = false``: the genome is the observed inputs' weights alone, in the network's
+    order, and the controller is odd, u(-s) = -u(s), which no bias-free network can fail."""
+    task = CartPoleTask(poles=2, hidden=0, bias=False, input_scale=[4.8, 2, 0.52, 2, 0.52, 2],
+                        dtype="float64")
+    assert task.n_genes == 6
+    genomes = torch.rand(5, 6, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 2 - 1
+    weights = task.full_weights(genomes)
+    assert torch.equal(weights[:, 6], torch.zeros(5, dtype=torch.float64))  # the bias weight
+    torch.testing.assert_close(weights[:, :6] * torch.tensor([4.8, 2, 0.52, 2, 0.52, 2], dtype=torch.float64),
+                               genomes, rtol=1e-15, atol=0)
+    state = states(5)
+    policy = task.policy(genomes)
+    assert torch.equal(policy(-state), -policy(state))
+    hidden = CartPoleTask(poles=2, hidden=3, bias=False, observation="positions")
+    assert hidden.n_genes == 3 * 3 + 3  # (x, th1, th2) x 3 hidden, 3 hidden x 1 output
+    assert torch.equal(hidden.full_weights(torch.ones(1, 12)).sum(), torch.tensor(12.0))
+    assert not hidden.full_weights(torch.ones(1, 12))[0, hidden.network.bias_mask()].any()

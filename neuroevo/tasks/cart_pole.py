@@ -42,7 +42,9 @@ class CartPoleTask:
     `neuroevo.tasks.generalization` (`champion_test`).
 
     ``hidden = 0`` is the literature's network without a hidden layer (the inputs and a bias
-    feed the output). ``robust_starts`` > 0 makes the success test robust: a controller that
+    feed the output); ``bias = false`` leaves out the bias nodes and their genes (the linear
+    controllers of the literature's Markov benchmark: the cart-pole is symmetric, u(-s) =
+    -u(s), and a bias only pushes the cart one way). ``robust_starts`` > 0 makes the success test robust: a controller that
     passes it must also balance ``max_steps`` from each of ``robust_starts`` start states whose
     first pole angle is moved by at most ``robust_perturbation`` rad (`robust_offsets`), so a
     success that rests on the rounding of one trajectory does not count.
@@ -55,6 +57,7 @@ class CartPoleTask:
     angle_limit_deg: float = setting(15.0, 0, 90, lo_open=True, unit="degrees")
     track_limit: float = setting(2.4, 0, 1000, lo_open=True, unit="m")
     hidden: int = setting(10, 0, MAX_HIDDEN)  # 0: no hidden layer, the literature's small network
+    bias: bool = setting(True)  # the network's bias nodes (the paper's); false: none, nor their genes
     force_scale: float = setting(10.0, 0, 1e6, lo_open=True, unit="N")
     dt: float = setting(0.01, 0, 1, lo_open=True, unit="s")
     integrator: str = setting("euler", choices=tuple(INTEGRATORS))
@@ -99,28 +102,41 @@ class CartPoleTask:
         # the observed state entries: all, or the cart position and the pole angles
         self.inputs = tuple(range(self.plant.n_state)) if self.observation == "state" else \
             (0,) + self.plant.angle_indices
-        self.n_genes = BatchedMLP(len(self.inputs), self.hidden, 1).n_weights
         self.torch_dtype = getattr(torch, self.dtype)
         if self.input_scale is not None and (len(self.input_scale) != len(self.inputs) or
                                              not all(0 < v < math.inf for v in self.input_scale)):
             raise SettingError("input_scale", f"must be {len(self.inputs)} finite numbers > 0, one per "
                                f"observed input, got {self.input_scale!r}")
+        self.gene_index, self.gene_divisor = self._genes()
+        self.n_genes = len(self.gene_index)
         self._champion_results = {}  # genome bytes -> champion_test's, ("robust", bytes) -> the robust test's
 
-    def full_weights(self, genomes):
-        """(P, n_genes) genomes as weights of ``self.network``, which sees the whole state: the
-        unobserved inputs get weight 0, so its outputs are those of the smaller network, and
-        an input's weights are divided by its ``input_scale``, so the network sees x / scale."""
-        if len(self.inputs) == self.plant.n_state and self.input_scale is None:
-            return genomes
+    def _genes(self):
+        """Where each gene sits in ``self.network``'s weights (which see the whole state, with
+        bias nodes) and what it is divided by there: the weights of the observed inputs (by
+        their ``input_scale``) and, with ``bias``, of the bias nodes; every other weight is 0."""
         width = self.hidden or 1  # the columns of the matrix the inputs feed (no hidden layer: the output's)
-        n_rows = len(self.inputs) * width
-        observed = genomes[:, :n_rows].view(len(genomes), len(self.inputs), width)
-        if self.input_scale is not None:
-            observed = observed / genomes.new_tensor(self.input_scale).unsqueeze(1)
-        first = genomes.new_zeros(len(genomes), self.plant.n_state, width)
-        first[:, list(self.inputs)] = observed
-        return torch.cat((first.flatten(1), genomes[:, n_rows:]), 1)
+        held = torch.ones(self.network.n_weights, dtype=torch.bool)
+        divisor = torch.ones(self.network.n_weights, dtype=torch.float64)
+        for row in range(self.plant.n_state):  # the input rows of the first matrix
+            columns = slice(row * width, (row + 1) * width)
+            held[columns] = row in self.inputs
+            if self.input_scale is not None and row in self.inputs:
+                divisor[columns] = self.input_scale[self.inputs.index(row)]
+        held[self.network.bias_mask()] = self.bias
+        index = held.nonzero().squeeze(1)
+        return index, divisor[index]
+
+    def full_weights(self, genomes):
+        """(P, n_genes) genomes as weights of ``self.network`` (`_genes`): the unobserved
+        inputs and the left-out bias nodes get weight 0, so its outputs are those of the
+        smaller network, and an input's weights are divided by its ``input_scale``, so the
+        network sees x / scale."""
+        if self.n_genes == self.network.n_weights and self.input_scale is None:
+            return genomes
+        weights = genomes.new_zeros(len(genomes), self.network.n_weights)
+        weights[:, self.gene_index.to(genomes.device)] = genomes / self.gene_divisor.to(genomes)
+        return weights
 
     def initial_state(self, size):
         state = torch.zeros(size, self.plant.n_state, dtype=self.torch_dtype)
