@@ -15,6 +15,7 @@ from neuroevo.optim.pycma import PyCMAOptimizer
 from neuroevo.optim.random_search import RandomSearchOptimizer
 from neuroevo.run import Run
 from neuroevo.study import parse_seeds
+from neuroevo.tasks.cart_pole import CartPoleTask
 
 RECIPES = Path(__file__).parent.parent / "recipes"
 
@@ -115,22 +116,57 @@ def test_cmaes_runs_interleaved_step_for_step_end_as_each_alone():
 
 def test_the_table_command_runs_on_a_tiny_budget(tmp_path, monkeypatch):
     """One of the four tasks (the paper's single pole: the others' recipes have their own
-    smoke runs in tests/test_run.py), every optimizer, one seed of 2 generations of 8."""
+    smoke runs in tests/test_run.py), every optimizer, and one whole-recipe benchmark row (the
+    standard Markov task's robust, float64 CMA-ES), one seed of 2 generations of 8."""
     scored = []  # the generalization test has its own tests (tests/test_generalization.py)
     monkeypatch.setattr(references, "generalization_score",
                         lambda task, genome: scored.append(genome.shape) or 7)
     tasks = {k: v for k, v in references.TASKS.items() if "single" in k}
     monkeypatch.setattr(references, "TASKS", tasks)
+    monkeypatch.setattr(references, "BENCHMARK", [row for row in references.BENCHMARK if "native" in row[1]])
     out = tmp_path / "refs"
     assert references.main(["--seeds", "0", "--out", str(out), "--tiny"]) == 0
     table = json.loads((out / "table.json").read_text())
     rows = table["rows"]
-    assert {(r["task"], r["optimizer"]) for r in rows} == {
-        (task, optimizer) for task in tasks for optimizer in ("MGA", "SGA", "random search", "CMA-ES")}
+    assert {(r["task"], r["optimizer"], r["network"]) for r in rows} == {
+        (task, optimizer, references.PAPER) for task in tasks
+        for optimizer in ("MGA", "SGA", "random search", "CMA-ES")} | {
+        ("standard double pole, Markov", "CMA-ES (native)", references.LINEAR)}
     for row in rows:
         assert row["seeds"] == [0] and row["runs"] == 1 and 0 <= row["success_rate"] <= 1
         assert row["generalization"] == [7] and row["budget_evaluations"] == 2 * 8
-    assert scored == [(61,)] * 4  # one solution a run, of the single pole's 61 weights
+        robust = row["optimizer"] == "CMA-ES (native)"  # the only row whose recipe has the robust test
+        assert (row["passed_only_the_literature_test"] is not None) == robust
+    assert scored == [(61,)] * 4 + [(6,)]  # one solution a run: the single pole's 61 weights, the linear 6
+    assert "Heidrich-Meisner" in (out / "table.md").read_text()
+    only = references.main(["--seeds", "0", "--out", str(tmp_path / "only"), "--tiny", "--only", "linear"])
+    assert only == 0 and len(json.loads((tmp_path / "only" / "table.json").read_text())["rows"]) == 1
+
+
+def test_a_run_whose_champion_passed_only_the_literature_test_is_counted(tmp_path):
+    """From the run's history: a generation whose best balanced max_steps before the robust
+    success (or in a run that never had one) counts; a robust success at once does not."""
+    task = CartPoleTask(poles=2, max_steps=1000, robust_starts=2)
+    history = [{"best": 10.0}, {"best": 1000.0}, {"best": 1000.0}]
+    cases = {"late": (2, True), "at once": (1, False), "never": (None, True)}
+    for name, (success, expected) in cases.items():
+        (tmp_path / name).mkdir()
+        torch.save({"history": history[:(success or 2) + 1], "success_generation": success},
+                   tmp_path / name / "checkpoint.pt")
+        assert references.passed_only_the_literature_test(tmp_path / name, task) is expected, name
+    assert references.passed_only_the_literature_test(tmp_path / "late", CartPoleTask(poles=2)) is None
+    damping = CartPoleTask(poles=2, max_steps=1000, robust_starts=2, observation="positions",
+                           fitness_kind="damping", generalization_threshold=200)
+    (tmp_path / "damping").mkdir()
+    torch.save({"history": [{"best": 0.5, "champion_steps": 1000, "champion_generalization": 150},
+                            {"best": 0.6, "champion_steps": 1000, "champion_generalization": 250},
+                            {"best": 0.7, "champion_steps": 1000, "champion_generalization": 260}],
+                "success_generation": 2}, tmp_path / "damping" / "checkpoint.pt")
+    assert references.passed_only_the_literature_test(tmp_path / "damping", damping) is True
+    torch.save({"history": [{"best": 0.5, "champion_steps": 1000, "champion_generalization": 150},
+                            {"best": 0.6, "champion_steps": 1000, "champion_generalization": 250}],
+                "success_generation": 1}, tmp_path / "damping" / "checkpoint.pt")
+    assert references.passed_only_the_literature_test(tmp_path / "damping", damping) is False
 
 
 def test_the_tuned_recipe_is_reported_on_seeds_it_was_not_tuned_on():
@@ -142,6 +178,9 @@ def test_the_tuned_recipe_is_reported_on_seeds_it_was_not_tuned_on():
     assert tuning_seeds == list(references.TUNING_SEEDS)
     reported = parse_seeds(references.build_parser().parse_args([]).seeds)
     assert set(reported).isdisjoint(tuning_seeds) and len(reported) >= 20
+    for name, tuning in references.TUNINGS.items():  # every tuning's seeds, and its recipe names them
+        assert set(reported).isdisjoint(tuning["seeds"]), name
+        assert f"--tune {name}" in (RECIPES / tuning["recipe"]).read_text() or name == "paper network"
     optimizer = tomllib.loads(tuned)["optimizer"]
     for key, (lo, hi) in references.RECOMMENDED.items():  # the paper's recommended ranges
         assert lo <= optimizer[key] <= hi

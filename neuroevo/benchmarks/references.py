@@ -37,22 +37,35 @@ from neuroevo.run import resolve
 from neuroevo.study import parse_seeds, run_study
 
 REPORT_SEEDS = tuple(range(20))
-TUNING_SEEDS = tuple(range(100, 105))  # recipes/double_pole_tuned.toml was tuned on these
 # the paper's recommended ranges (section 3), within which the tuned recipe was chosen
 RECOMMENDED = {"pm0": (0.5, 1.0), "pm_low": (0.0, 0.1), "k": (1.0, 10.0), "k1": (0.8, 1.0),
                "n_reset": (1, 100)}
 
-# --tune: MGA settings tried on TUNING_SEEDS on the standard Markov task (each a set of
-# overrides of recipes/double_pole_standard.toml), chosen before any was run: the paper's
-# open settings (mutation scale, population size) and eq. (1)-(2)'s inside their ranges
-TUNING_CANDIDATES = {
-    "paper": [],
-    "scale 0.3": ["optimizer.mutation_scale=0.3"],
-    "scale 0.3, pm_low 0.1": ["optimizer.mutation_scale=0.3", "optimizer.pm_low=0.1"],
-    "pm0 1.0, n_reset 10": ["optimizer.pm0=1.0", "optimizer.n_reset=10"],
+# --tune NAME: candidate settings (overrides of the recipe) fixed before any was run, each a
+# seed study on the tuning seeds with a budget of `generations`
+TUNINGS = {
+    # MGA on the paper's network (recipes/double_pole_tuned.toml was chosen by it): the paper's
+    # open settings (mutation scale) and eq. (1)-(2)'s inside their ranges
+    "paper network": {"recipe": "double_pole_standard.toml", "seeds": tuple(range(100, 105)),
+                      "generations": 100, "candidates": {
+                          "paper": [],
+                          "scale 0.3": ["optimizer.mutation_scale=0.3"],
+                          "scale 0.3, pm_low 0.1": ["optimizer.mutation_scale=0.3", "optimizer.pm_low=0.1"],
+                          "pm0 1.0, n_reset 10": ["optimizer.pm0=1.0", "optimizer.n_reset=10"]}},
+    # MGA on the literature's linear network: the population size, at one budget of evaluations
+    "linear": {"recipe": "double_pole_standard_linear.toml", "seeds": tuple(range(100, 120)),
+               "generations": None, "candidates": {
+                   f"population {size}": [f"population.size={size}", f"run.generations={15_000 // size}"]
+                   for size in (20, 50, 100)}},
+    # the evolution strategies' one setting, the initial step size
+    **{name: {"recipe": f"double_pole_standard_{name}.toml", "seeds": tuple(range(100, 120)),
+              "generations": None, "candidates": {f"sigma0 {sigma}": [f"optimizer.sigma0={sigma}"]
+                                                  for sigma in (0.5, 1.0, 2.0)}}
+       for name in ("cmaes", "snes")},
 }
-TUNING_GENERATIONS = 100
+TUNING_SEEDS = TUNINGS["paper network"]["seeds"]  # recipes/double_pole_tuned.toml's
 
+PAPER, LINEAR = "paper (10 hidden)", "linear, no bias"
 TASKS = {  # task: (recipe, generations of the full budget, of 100 controllers each)
     "single pole (paper)": ("single_pole.toml", 100),
     "double pole (paper)": ("double_pole.toml", 150),
@@ -66,8 +79,27 @@ OPTIMIZERS = {  # optimizer: the recipe whose [optimizer] table it is (None: the
     "CMA-ES": "double_pole_cmaes.toml",
 }
 TUNED = ("standard double pole, Markov", "MGA tuned", "double_pole_tuned.toml")
-PUBLISHED = [  # Stanley and Miikkulainen (2002), Evolutionary Computation 10(2), Table 1
-    ("SANE", "12,600"), ("ESP", "3,800"), ("NEAT", "3,600"),
+BENCHMARK = [  # (task, optimizer, network, recipe): whole recipes, their own population and budget
+    ("standard double pole, Markov", "MGA", LINEAR, "double_pole_standard_linear.toml"),
+    ("standard double pole, Markov", "CMA-ES (native)", LINEAR, "double_pole_standard_cmaes.toml"),
+    ("standard double pole, Markov", "SNES", LINEAR, "double_pole_standard_snes.toml"),
+]
+PUBLISHED = [  # the standard Markov double pole: (method, network, evaluations to solve, source)
+    ("SANE", "", "12,600", "Stanley and Miikkulainen 2002, Table 1"),
+    ("ESP", "", "3,800", "Stanley and Miikkulainen 2002, Table 1"),
+    ("NEAT", "evolved", "3,600", "Stanley and Miikkulainen 2002, Table 1"),
+    ("CMA-ES", "6 hidden", "895", "Igel 2003"),
+    ("CoSyNE", "", "954", "Gomez, Schmidhuber and Miikkulainen 2008"),
+    ("CMA-NeuroES", "no hidden layer", "585 (mean), 491 (median)", "Heidrich-Meisner and Igel 2009"),
+]
+SOURCES = [
+    "K. O. Stanley and R. Miikkulainen, \"Evolving neural networks through augmenting topologies\", "
+    "Evolutionary Computation 10(2), 99-127, 2002",
+    "C. Igel, \"Neuroevolution for reinforcement learning using evolution strategies\", IEEE CEC 2003",
+    "F. Gomez, J. Schmidhuber and R. Miikkulainen, \"Accelerated neural evolution through "
+    "cooperatively coevolved synapses\", JMLR 9, 937-965, 2008",
+    "V. Heidrich-Meisner and C. Igel, \"Neuroevolution strategies for episodic reinforcement "
+    "learning\", Journal of Algorithms 64(4), 152-168, 2009",
 ]
 TINY = ["population.size=8", "run.generations=2", "task.max_steps=200", "task.figure_steps=10"]
 
@@ -81,16 +113,17 @@ def seed_text(seeds):
 
 
 def variant(task_recipe, optimizer_recipe, generations, path):
-    """The task's recipe with another recipe's [optimizer] table and the row's budget,
-    written to ``path``. CMA-ES's sigma0 is scaled to the task's initial weight range (the
-    shipped value is for [-1, 1])."""
+    """The task's recipe with another recipe's [optimizer] table (None: its own) and the row's
+    budget of generations (None: its own), written to ``path``. pycma's sigma0 is scaled to
+    the task's initial weight range (the shipped value is for [-1, 1])."""
     recipe = load_recipe(RECIPES / task_recipe)
     if optimizer_recipe is not None:
         recipe["optimizer"] = load_recipe(RECIPES / optimizer_recipe)["optimizer"]
     if recipe["optimizer"]["name"] == "pycma":
         lo, hi = recipe["population"]["init_range"]
         recipe["optimizer"]["sigma0"] = recipe["optimizer"]["sigma0"] * (hi - lo) / 2
-    recipe["run"]["generations"] = generations
+    if generations is not None:
+        recipe["run"]["generations"] = generations
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(dump_recipe(recipe))
     return path
@@ -106,6 +139,23 @@ def solution(run_folder):
     return torch.load(run_folder / "best.pt", weights_only=True)["genome"]
 
 
+def passed_only_the_literature_test(run_folder, task):
+    """Whether a run of a robust task (``robust_starts`` > 0) had a champion that passed the
+    literature's success test before its robust success, or without one: a generation whose
+    best balanced ``max_steps`` (with the damping fitness: whose champion also generalized to
+    the threshold), read from the run's history. None for a task without the robust test."""
+    if not getattr(task, "robust_starts", 0):
+        return None
+    checkpoint = torch.load(run_folder / "checkpoint.pt", weights_only=True)
+    success = checkpoint["success_generation"]
+    history = checkpoint["history"][:success]  # the generations before the robust success
+    if task.fitness_kind == "steps":
+        return any(record["best"] >= task.max_steps for record in history)
+    return any(record.get("champion_steps", 0) >= task.max_steps and
+               record.get("champion_generalization", 0) >= task.generalization_threshold
+               for record in history)
+
+
 def quartiles(values):
     if not values:
         return None
@@ -115,31 +165,41 @@ def quartiles(values):
     return [q25, statistics.median(values), q75]
 
 
-def study_row(task_name, optimizer_name, recipe, seeds, folder, overrides):
+def study_row(row, recipe, seeds, folder, overrides):
     run_study(recipe, seeds, folder, overrides, progress=False, together=False)
     study = json.loads((folder / "study.json").read_text())
     setup = resolve(load_recipe(recipe, overrides))
     runs = study["runs"]
     solved = [r for r in runs if r.get("success_generation") is not None]
+    fragile = [passed_only_the_literature_test(folder / f"seed-{r['seed']}", setup.task) for r in runs]
     return {
-        "task": task_name, "optimizer": optimizer_name, "recipe": str(recipe), "seeds": list(seeds),
-        "runs": len(runs), "budget_generations": setup.run.generations,
+        **{key: row[key] for key in ("task", "optimizer", "network")},
+        "recipe": str(recipe), "seeds": list(seeds), "runs": len(runs),
+        "budget_generations": setup.run.generations,
         "budget_evaluations": setup.run.generations * setup.population.size,
         "success_rate": len(solved) / len(runs),
         "evaluations": quartiles(sorted(r["evaluations"] for r in solved)),
         "generalization": [generalization_score(setup.task, solution(folder / f"seed-{r['seed']}"))
                            for r in runs],
+        "passed_only_the_literature_test": None if fragile[0] is None else sum(fragile),
         "wall_time_s": sum(r["wall_time_s"] for r in runs),
     }
 
 
 def rows_to_run():
+    """Every row of the table: task, optimizer, network, the task's recipe, the recipe of the
+    optimizer swapped in (None: the task's own) and the budget (None: the recipe's)."""
     for task_name, (task_recipe, generations) in TASKS.items():
         for optimizer_name, optimizer_recipe in OPTIMIZERS.items():
-            yield task_name, optimizer_name, task_recipe, optimizer_recipe, generations
+            yield dict(task=task_name, optimizer=optimizer_name, network=PAPER, task_recipe=task_recipe,
+                       optimizer_recipe=optimizer_recipe, generations=generations)
     task_name, optimizer_name, tuned = TUNED
     if task_name in TASKS:
-        yield task_name, optimizer_name, tuned, None, TASKS[task_name][1]
+        yield dict(task=task_name, optimizer=optimizer_name, network=PAPER, task_recipe=tuned,
+                   optimizer_recipe=None, generations=TASKS[task_name][1])
+    for task_name, optimizer_name, network, recipe in BENCHMARK:
+        yield dict(task=task_name, optimizer=optimizer_name, network=network, task_recipe=recipe,
+                   optimizer_recipe=None, generations=None)
 
 
 def number(x):
@@ -147,42 +207,52 @@ def number(x):
 
 
 def format_table(rows):
-    lines = ["| task | optimizer | budget (evaluations) | seeds | success rate | evaluations to solve, "
-             "median [q25, q75] | generalization of 625, median [q25, q75] | run time (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| task | optimizer | network | budget (evaluations) | seeds | success rate | evaluations to "
+             "solve, median [q25, q75] | generalization of 625, median [q25, q75] | passed only the "
+             "literature's test | run time (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         ev = r["evaluations"]
         solved = f"{number(ev[1])} [{number(ev[0])}, {number(ev[2])}]" if ev else "none solved"
         gen = quartiles(sorted(r["generalization"]))
-        lines.append(f"| {r['task']} | {r['optimizer']} | {number(r['budget_evaluations'])} | "
+        fragile = "" if r["passed_only_the_literature_test"] is None else \
+            f"{r['passed_only_the_literature_test']}/{r['runs']}"
+        lines.append(f"| {r['task']} | {r['optimizer']} | {r['network']} | {number(r['budget_evaluations'])} | "
                      f"{seed_text(r['seeds'])} | {round(r['success_rate'] * r['runs'])}/{r['runs']} | {solved} | "
-                     f"{number(gen[1])} [{number(gen[0])}, {number(gen[2])}] | {r['wall_time_s']:,.0f} |")
-    for method, evaluations in PUBLISHED:
-        lines.append(f"| standard double pole, Markov | {method} (published) | | | | {evaluations} | | |")
-    lines += ["", "Published: K. O. Stanley and R. Miikkulainen, \"Evolving neural networks through "
-              "augmenting topologies\", Evolutionary Computation 10(2), 99-127, 2002, Table 1 "
-              "(double pole with velocities; their networks and evaluation counts, not rerun here)."]
+                     f"{number(gen[1])} [{number(gen[0])}, {number(gen[2])}] | "
+                     f"{fragile} | {r['wall_time_s']:,.0f} |")
+    for method, network, evaluations, source in PUBLISHED:
+        lines.append(f"| standard double pole, Markov | {method} (published: {source}) | {network} | | | | "
+                     f"{evaluations} | | | |")
+    lines += ["", "Published (the standard double pole with velocities; their own networks, "
+              "precision and success tests, not rerun here):", ""] + [f"- {source}" for source in SOURCES]
     return "\n".join(lines) + "\n"
 
 
-def tune(out, tiny):
-    """Each tuning candidate over TUNING_SEEDS; returns and writes ``OUT/tuning.json``: per
-    candidate the success rate, the quartiles of the evaluations (an unsolved run counts its
-    whole budget) and of the best balance reached. The ranking: the highest median best
-    balance (100,000 when solved), then the lowest median evaluations."""
-    results = {}
-    for name, overrides in TUNING_CANDIDATES.items():
-        folder = out / "tuning" / name.replace(" ", "_").replace(",", "")
-        overrides = [f"run.generations={TUNING_GENERATIONS}", *overrides, *(TINY if tiny else [])]
-        run_study(RECIPES / "double_pole_standard.toml", list(TUNING_SEEDS), folder, overrides,
+def slug(name):
+    return name.replace(" ", "_").replace(",", "")
+
+
+def tune(out, name, tiny):
+    """Each candidate of ``TUNINGS[name]`` over its tuning seeds; returns and writes
+    ``OUT/tuning/<name>.json``: per candidate the success rate, the quartiles of the
+    evaluations (an unsolved run counts its whole budget) and of the best balance reached.
+    The ranking: the highest median best balance (100,000 when solved), then the lowest
+    median evaluations."""
+    tuning, results = TUNINGS[name], {}
+    budget = [] if tuning["generations"] is None else [f"run.generations={tuning['generations']}"]
+    for candidate, overrides in tuning["candidates"].items():
+        folder = out / "tuning" / slug(name) / slug(candidate)
+        overrides = [*budget, *overrides, *(TINY if tiny else [])]
+        run_study(RECIPES / tuning["recipe"], list(tuning["seeds"]), folder, overrides,
                   progress=False, together=False)
         runs = json.loads((folder / "study.json").read_text())["runs"]
-        results[name] = {"overrides": overrides, "success_rate": sum(r["success_generation"] is not None
-                                                                     for r in runs) / len(runs),
-                         "evaluations": quartiles(sorted(r["evaluations"] for r in runs)),
-                         "best_balance": quartiles(sorted(r["best_fitness"] for r in runs))}
-        print(name, results[name], flush=True)
-    (out / "tuning.json").write_text(json.dumps(results, indent=2) + "\n")
+        results[candidate] = {"overrides": overrides, "success_rate": sum(r["success_generation"] is not None
+                                                                          for r in runs) / len(runs),
+                              "evaluations": quartiles(sorted(r["evaluations"] for r in runs)),
+                              "best_balance": quartiles(sorted(r["best_fitness"] for r in runs))}
+        print(candidate, results[candidate], flush=True)
+    (out / "tuning" / f"{slug(name)}.json").write_text(json.dumps(results, indent=2) + "\n")
     return results
 
 
@@ -192,8 +262,10 @@ def build_parser():
     parser.add_argument("--seeds", default=seed_text(REPORT_SEEDS), help="seeds, like 0-19")
     parser.add_argument("--out", default="runs/references", help="output folder")
     parser.add_argument("--tiny", action="store_true", help="a smoke-test budget (2 generations of 8)")
-    parser.add_argument("--tune", action="store_true",
-                        help="instead, run the tuning candidates on the tuning seeds (TUNING_SEEDS)")
+    parser.add_argument("--only", metavar="TEXT", default="",
+                        help="run only the rows whose task, optimizer or network contains TEXT")
+    parser.add_argument("--tune", choices=tuple(TUNINGS),
+                        help="instead, run one tuning's candidates on its tuning seeds (TUNINGS)")
     return parser
 
 
@@ -201,16 +273,19 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     seeds, out = parse_seeds(args.seeds), Path(args.out)
     if args.tune:
-        tune(out, args.tiny)
+        tune(out, args.tune, args.tiny)
         return 0
-    if set(seeds) & set(TUNING_SEEDS):
-        print(f"warning: seeds {sorted(set(seeds) & set(TUNING_SEEDS))} were the tuned recipe's "
-              "tuning seeds", file=sys.stderr)
+    tuned_on = set(seeds) & {seed for tuning in TUNINGS.values() for seed in tuning["seeds"]}
+    if tuned_on:
+        print(f"warning: seeds {sorted(tuned_on)} are tuning seeds", file=sys.stderr)
     rows = []
-    for task_name, optimizer_name, task_recipe, optimizer_recipe, generations in rows_to_run():
-        name = f"{Path(task_recipe).stem}-{optimizer_name.replace(' ', '_')}"
-        recipe = variant(task_recipe, optimizer_recipe, generations, out / "recipes" / f"{name}.toml")
-        rows.append(study_row(task_name, optimizer_name, recipe, seeds, out / name, TINY if args.tiny else []))
+    for row in rows_to_run():
+        if not any(args.only in row[key] for key in ("task", "optimizer", "network")):
+            continue
+        name = f"{Path(row['task_recipe']).stem}-{slug(row['optimizer'])}"
+        recipe = variant(row["task_recipe"], row["optimizer_recipe"], row["generations"],
+                         out / "recipes" / f"{name}.toml")
+        rows.append(study_row(row, recipe, seeds, out / name, TINY if args.tiny else []))
         print(format_table(rows[-1:]).splitlines()[2], flush=True)
     (out / "table.json").write_text(json.dumps({"rows": rows, "published": PUBLISHED}, indent=2) + "\n")
     (out / "table.md").write_text(format_table(rows))
