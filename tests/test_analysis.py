@@ -115,3 +115,23 @@ def test_arm_bp_folder_is_where_the_benchmark_writes_its_runs(tmp_path):
     assert q.shape == (task.n_steps + 1, 1)
     assert np.degrees(float((q - task.q_desired).abs().max())) == pytest.approx(
         runs[0]["summary"]["max_angle_error_deg"], rel=1e-5)
+
+
+def test_the_arm_table_gives_the_medians_and_quartiles_over_seeds():
+    """Five fake seeds of each method: the error integral's median and quartiles are those of
+    the five summaries (linear interpolation), and the table prints them."""
+    def run(error, angle, grad_norm=None):
+        history = [{"best": 1 / (2 * error)}, {"best": 1 / error}]
+        if grad_norm is not None:
+            history = [dict(h, grad_norm=grad_norm) for h in history]
+        return {"summary": {"error_integral": error, "max_angle_error_deg": angle, "evaluations": 20,
+                            "generations": 2, "wall_time_s": 1.0}, "history": history}
+
+    mga = [run(e, a) for e, a in zip((5.0, 1.0, 4.0, 2.0, 3.0), (10, 50, 20, 40, 30))]
+    bp = [run(e / 10, 1.0, grad_norm=1.0) for e in (5.0, 1.0, 4.0, 2.0, 3.0)]
+    rows = arm_bp.case_rows("2-link", "differentiable", mga, bp)
+    assert [rows[0][k] for k in ("error_integral_q25", "error_integral", "error_integral_q75")] == [2, 3, 4]
+    assert [rows[0][k] for k in ("max_angle_error_deg_q25", "max_angle_error_deg",
+                                 "max_angle_error_deg_q75")] == [20, 30, 40]
+    assert rows[1]["error_integral"] == pytest.approx(0.3) and rows[1]["updates"] == 2
+    assert "| 3 [2, 4] | 30 [20, 40] |" in arm_bp.format_table(rows, [0, 1, 2, 3, 4])

@@ -22,7 +22,8 @@ the error integral of eq. (20) and the largest joint-angle error in degrees of t
 controller, the plant rollouts the run made (P a generation or a gradient step, as the run
 counts evaluations), the wall time of the generation loop, and the rollouts each method needed
 before its best error first reached the worse of the two final errors (the level both reach).
-With several seeds every entry is the median over seeds. Finished runs in ``--out`` are
+With several seeds every entry is the median over seeds, the error integral and the largest
+angle error with their quartiles. Finished runs in ``--out`` are
 reused, so running the command again only prints the table.
 
 Budgets: MGA 100 generations of 100 (10,000 rollouts a run), BP 60 steps of 16 networks (960
@@ -37,6 +38,7 @@ from pathlib import Path
 
 import torch
 
+from neuroevo.analysis.studies import quartiles
 from neuroevo.recipe import RECIPES
 from neuroevo.study import parse_seeds, run_study
 
@@ -106,8 +108,9 @@ def case_rows(arm, case, mga_runs, bp_runs):
         row = {
             "arm": arm, "case": case, "method": method,
             "first_error_integral": median(best_error_curve(r["history"])[0] for r in runs),
-            "error_integral": median(r["summary"]["error_integral"] for r in runs),
-            "max_angle_error_deg": median(r["summary"]["max_angle_error_deg"] for r in runs),
+            **{f"{key}{part}": value for key in ("error_integral", "max_angle_error_deg")
+               for part, value in zip(("_q25", "", "_q75"),
+                                      quartiles([r["summary"][key] for r in runs]).tolist())},
             "rollouts": median(r["summary"]["evaluations"] for r in runs),
             "wall_time_s": median(r["summary"]["wall_time_s"] for r in runs),
             "rollouts_to_common_error": median(reach),
@@ -127,10 +130,17 @@ def _number(x, digits=3):
     return f"{x:.{digits}g}" if isinstance(x, float) else str(x)
 
 
+def _spread(row, key):
+    """A median, with its quartiles over several seeds."""
+    text = _number(row[key])
+    return text if row["runs"] == 1 else f"{text} [{_number(row[key + '_q25'])}, {_number(row[key + '_q75'])}]"
+
+
 def format_table(rows, seeds):
     lines = [
         f"MGA vs backpropagation on the arm, seeds {','.join(map(str, seeds))} "
-        f"(medians over {len(seeds)} run{'s' if len(seeds) > 1 else ''}); errors on the true plant",
+        f"(medians over {len(seeds)} run{'s' if len(seeds) > 1 else ''}" +
+        (", [q25, q75] over the seeds" if len(seeds) > 1 else "") + "); errors on the true plant",
         "",
         "| arm | case | method | first error | error integral | max angle error (deg) "
         "| plant rollouts | wall time (s) | rollouts to the common error | BP updates |",
@@ -143,8 +153,8 @@ def format_table(rows, seeds):
         updates = f"{r['updates']}/{r['steps']}" if r["method"] == "BP" else ""
         lines.append(
             f"| {r['arm']} | {r['case']} | {r['method']} | {_number(r['first_error_integral'])} "
-            f"| {_number(r['error_integral'])} "
-            f"| {_number(r['max_angle_error_deg'])} | {_number(r['rollouts'])} "
+            f"| {_spread(r, 'error_integral')} "
+            f"| {_spread(r, 'max_angle_error_deg')} | {_number(r['rollouts'])} "
             f"| {r['wall_time_s']:.1f} | {reach} | {updates} |")
     lines += ["", "First error: the best of the initial population (generation or step 0). Per case, "
               "the common error is the worse of the two final errors, the level both reached; its "
