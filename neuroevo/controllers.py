@@ -10,7 +10,9 @@ The compiled rollouts (`neuroevo.rollouts.engine`) call a controller through two
 `kernel_weights(genomes)` (the population's weights laid out for the compiled loop) and
 `kernel_forward(weights, x)` (the outputs for inputs ``x`` of shape ``(P, n_inputs)``);
 `BatchedMLP` writes them as explicit sums, which compile into the plant's loop. A controller
-without them is called as ``controller(genomes, x)`` inside the compiled loop.
+without them is called as ``controller(genomes, x)`` inside the compiled loop. The plain
+functions `check_sizes`, `layer`, `kernel_matrix` and `kernel_unit` are the pieces that the
+recurrent controllers (`neuroevo.recurrent`) share with `BatchedMLP`.
 """
 import torch
 from torch import Tensor
@@ -47,6 +49,44 @@ def inlined_exp(x: Tensor) -> Tensor:
     return p * ((n.to(torch.int32) + 127) << 23).view(torch.float32)  # times 2^n
 
 
+def check_sizes(output_scale, **sizes):
+    """Raise ``ValueError`` naming the first of ``sizes`` (name=(value, least)) that is not an
+    integer >= its least value, or ``output_scale`` if it is not positive."""
+    for name, (value, least) in sizes.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+    if not output_scale > 0:
+        raise ValueError(f"output_scale must be positive, got {output_scale!r}")
+
+
+def layer(x, weights, bias):
+    """The inputs of a layer's units, ``(P, B, n_units)``, for inputs ``x`` ``(P, B, n)`` and
+    ``weights`` ``(P, n + 1, n_units)`` whose last row holds the bias node's weights (its value
+    ``bias``): one ``baddbmm``, which adds the bias row in the same kernel."""
+    return torch.baddbmm(bias * weights[:, -1:, :], x, weights[:, :-1, :])
+
+
+def kernel_matrix(weights, bias):
+    """``(P, rows, columns)`` weights, the last row the bias node's, laid out for the compiled
+    loop: negated, population-last ``(rows, columns, P)``, contiguous, the bias row times the
+    bias node's value, so every weight the loop reads is a contiguous row over the population."""
+    laid_out = -weights.permute(1, 2, 0).contiguous()
+    laid_out[-1] *= bias
+    return laid_out
+
+
+def kernel_unit(inputs, neg_w, k):
+    """Unit ``k``'s activation f(a) for the (P,) columns ``inputs`` and the negated
+    `kernel_matrix` ``neg_w`` (one row per input, then the bias row) as one explicit sum: the sum
+    is minus the unit's input a, exactly, and feeds eq. (15) as printed, f(a) = 2 / (1 + e^-a) - 1,
+    with `inlined_exp`: equal to ``bipolar_sigmoid`` of `layer` up to round-off, a few units in
+    the last place of 1."""
+    neg_a = inputs[0] * neg_w[0, k]
+    for i in range(1, len(inputs)):
+        neg_a = neg_a + inputs[i] * neg_w[i, k]
+    return 2.0 / (1.0 + inlined_exp(neg_w[len(inputs), k] + neg_a)) - 1.0
+
+
 class BatchedMLP:
     """``n_inputs`` (+ bias) -> ``n_hidden`` (+ bias) -> ``n_outputs`` network, batched over P.
 
@@ -60,12 +100,8 @@ class BatchedMLP:
     """
 
     def __init__(self, n_inputs, n_hidden, n_outputs=1, *, output_scale=1.0, bias=1.0):
-        for name, value, least in (("n_inputs", n_inputs, 1), ("n_hidden", n_hidden, 0),
-                                   ("n_outputs", n_outputs, 1)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
-        if not output_scale > 0:
-            raise ValueError(f"output_scale must be positive, got {output_scale!r}")
+        check_sizes(output_scale, n_inputs=(n_inputs, 1), n_hidden=(n_hidden, 0),
+                    n_outputs=(n_outputs, 1))
         self.n_inputs, self.n_hidden, self.n_outputs = n_inputs, n_hidden, n_outputs
         self.output_scale, self.bias = float(output_scale), float(bias)
         self.n_hidden_weights = (n_inputs + 1) * n_hidden
@@ -94,45 +130,22 @@ class BatchedMLP:
                 f"inputs must have shape (P, n_inputs) or (P, B, n_inputs) with P = {genome.shape[0]}"
                 f" and n_inputs = {self.n_inputs}, got {tuple(x.shape)}")
         x3 = x.unsqueeze(1) if x.ndim == 2 else x
-        # baddbmm adds the bias node's row (weight times the node's constant value) in one kernel.
-        h = x3 if self.n_hidden == 0 else bipolar_sigmoid(torch.baddbmm(
-            self.bias * hidden_w[:, -1:, :], x3, hidden_w[:, :-1, :]))
-        y = bipolar_sigmoid(torch.baddbmm(
-            self.bias * output_w[:, -1:, :], h, output_w[:, :-1, :]))
-        y = self.output_scale * y
+        h = x3 if self.n_hidden == 0 else bipolar_sigmoid(layer(x3, hidden_w, self.bias))
+        y = self.output_scale * bipolar_sigmoid(layer(h, output_w, self.bias))
         return y.squeeze(1) if x.ndim == 2 else y
 
     def kernel_weights(self, genomes: Tensor) -> tuple[Tensor, Tensor]:
-        """The ``(P, n_weights)`` genomes laid out for `kernel_forward`, negated:
-        ``(n_inputs + 1, n_hidden, P)`` and ``(n_features + 1, n_outputs, P)``, contiguous, the
-        bias rows times the bias node's value, so every weight the loop reads is a contiguous
-        row over the population."""
-        hidden, output = self.unflatten(genomes)
-        hidden_w = -hidden.permute(1, 2, 0).contiguous()
-        output_w = -output.permute(1, 2, 0).contiguous()
-        hidden_w[-1] *= self.bias
-        output_w[-1] *= self.bias
-        return hidden_w, output_w
+        """The ``(P, n_weights)`` genomes laid out for `kernel_forward`: the two matrices as
+        `kernel_matrix`, ``(n_inputs + 1, n_hidden, P)`` and ``(n_features + 1, n_outputs, P)``."""
+        return tuple(kernel_matrix(w, self.bias) for w in self.unflatten(genomes))
 
     def kernel_forward(self, weights: tuple[Tensor, Tensor], x: Tensor) -> Tensor:
         """The outputs ``(P, n_outputs)`` for inputs ``(P, n_inputs)`` as explicit sums over the
-        rows of `kernel_weights`, which compile into one loop with the plant. The weights are
-        negated, so each sum is minus a unit's input a, exactly, and feeds eq. (15) as printed,
-        f(a) = 2 / (1 + e^-a) - 1, with `inlined_exp`: equal to `__call__` (tanh(a / 2) of the
-        batched products) up to round-off, a few units in the last place of 1."""
+        rows of `kernel_weights` (`kernel_unit`), which compile into one loop with the plant:
+        equal to `__call__` (tanh(a / 2) of the batched products) up to round-off."""
         neg_hidden_w, neg_output_w = weights
         xs = x.unbind(-1)
-
-        def f(neg_a):
-            return 2.0 / (1.0 + inlined_exp(neg_a)) - 1.0
-
-        def unit(inputs, neg_w, k):
-            neg_a = inputs[0] * neg_w[0, k]
-            for i in range(1, len(inputs)):
-                neg_a = neg_a + inputs[i] * neg_w[i, k]
-            return f(neg_w[len(inputs), k] + neg_a)
-
         # without a hidden layer the inputs feed the outputs
-        features = [unit(xs, neg_hidden_w, j) for j in range(self.n_hidden)] or list(xs)
-        return torch.stack([self.output_scale * unit(features, neg_output_w, k)
+        features = [kernel_unit(xs, neg_hidden_w, j) for j in range(self.n_hidden)] or list(xs)
+        return torch.stack([self.output_scale * kernel_unit(features, neg_output_w, k)
                             for k in range(self.n_outputs)], -1)
