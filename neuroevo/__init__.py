@@ -7,13 +7,15 @@ individual, larger is better (to minimize a cost c >= 0, pass for example 1 / (1
 from neuroevo.controllers import BatchedMLP, bipolar_sigmoid
 from neuroevo.genomes import BinaryEncoding, BinaryField, binary_population, real_population
 from neuroevo.modules import load_individual, module_population, population_forward
+from neuroevo.recurrent import BatchedElman, BatchedFullyRecurrent, RecurrentModule
 from neuroevo.optim import (OPTIMIZERS, ASAGAOptimizer, BackpropOptimizer, CMAESOptimizer,
                             GenerationStats, GeneticOptimizer, MGAOptimizer, PopulationOptimizer,
                             PyCMAOptimizer, RandomSearchOptimizer, SGAOptimizer, SNESOptimizer)
 from neuroevo.tasks.gymnasium import fitness_closure
 
 __all__ = [
-    "ASAGAOptimizer", "BackpropOptimizer", "BatchedMLP", "BinaryEncoding", "BinaryField",
+    "ASAGAOptimizer", "BackpropOptimizer", "BatchedElman", "BatchedFullyRecurrent", "BatchedMLP",
+    "BinaryEncoding", "BinaryField", "RecurrentModule",
     "CMAESOptimizer", "GenerationStats", "GeneticOptimizer", "MGAOptimizer", "OPTIMIZERS",
     "PopulationOptimizer", "PyCMAOptimizer", "RandomSearchOptimizer", "SNESOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
     "fitness_closure", "load_individual", "module_population", "population_forward", "real_population",

@@ -2,7 +2,11 @@
 time and none over individuals.
 
 A policy is any callable mapping a (P, n) tensor of observations to the plant's input for
-the P individuals: (P,) for a single-input plant, (P, 2) for the two-link arm.
+the P individuals: (P,) for a single-input plant, (P, 2) for the two-link arm. A batched
+controller on its genomes is the policy `ControllerPolicy`, which carries the memory of a
+controller with memory (`neuroevo.recurrent`) from step to step; `balance_steps`,
+`simulate` and `tracking_error` reset a policy's memory (its `reset`, where it has one) at the
+start of their rollout, so a rollout never sees an earlier one's memory.
 """
 
 from __future__ import annotations
@@ -16,6 +20,43 @@ from torch import Tensor
 Policy = Callable[[Tensor], Tensor]
 
 
+class ControllerPolicy:
+    """The policy x -> output(y) of a batched controller ``network`` on its ``(P, n_weights)``
+    ``genomes``, y its outputs for the observations x: ``network(genomes, x)`` for a
+    feed-forward controller (`neuroevo.BatchedMLP`); for a controller with memory (one with
+    ``step``, the protocol of `neuroevo.recurrent`) ``network.step(genomes, memory, x)``, the
+    memory ``(P, n_memory)`` carried from call to call, from ``initial_memory`` after
+    `reset`. Rows stay individuals: `keep` keeps some rows of the genomes and the memory."""
+
+    def __init__(self, network, genomes, output=lambda y: y):
+        self.network, self.genomes, self.output = network, genomes, output
+        self.reset()
+
+    def reset(self):
+        """Back to the start of an episode: the controller's initial memory (none without)."""
+        self.memory = self.network.initial_memory(len(self.genomes), self.genomes.dtype,
+                                                  self.genomes.device) \
+            if hasattr(self.network, "step") else None
+
+    def __call__(self, x):
+        if self.memory is None:
+            return self.output(self.network(self.genomes, x))
+        y, self.memory = self.network.step(self.genomes, self.memory, x)
+        return self.output(y)
+
+    def keep(self, index):
+        """Keep the rows ``index`` (of the genomes, and of the memory)."""
+        self.genomes = self.genomes[index]
+        if self.memory is not None:
+            self.memory = self.memory[index]
+
+
+def _reset(policy):
+    """A rollout's start: the policy's memory reset, where it has one."""
+    if hasattr(policy, "reset"):
+        policy.reset()
+
+
 def advance(plant, policy: Policy, state: Tensor, alive: Tensor, count: Tensor, n_steps: int,
             record: Callable[[Tensor], None] | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """`n_steps` steps of the cart-pole closed loop, the one loop every balancing fitness runs:
@@ -23,6 +64,8 @@ def advance(plant, policy: Policy, state: Tensor, alive: Tensor, count: Tensor, 
     adds one to its `count`; a failed one (`plant.failed`, which counts a NaN or infinite state
     as failed) is frozen: its count stops and its state is held at its last pre-failure value.
     `record(state)`, when given, sees the state after every step. Returns (state, alive, count).
+    The policy sees every row, the failed too, so a policy with memory (`ControllerPolicy`)
+    goes on updating a failed individual's memory, which changes nothing that is counted.
     """
     for _ in range(n_steps):
         next_state = plant.step(state, policy(state))
@@ -55,6 +98,7 @@ def balance_steps(
         raise ValueError(
             f"need max_steps >= 0 and check_every >= 1, got {max_steps}, {check_every}"
         )
+    _reset(policy)
     state, alive = state0, ~plant.failed(state0)
     steps = torch.zeros(state.shape[:-1], dtype=torch.long, device=state.device)
     done = 0
@@ -85,6 +129,7 @@ def quintic_path(t: Tensor) -> tuple[Tensor, Tensor]:
 def simulate(plant, policy: Policy, state0: Tensor, n_steps: int) -> Tensor:
     """States (n_steps + 1, *batch, n) of `n_steps` closed-loop steps from `state0`, with no
     failure test: the trajectories the figures plot."""
+    _reset(policy)
     states = [state0]
     for _ in range(n_steps):
         states.append(plant.step(states[-1], policy(states[-1])))
@@ -113,6 +158,7 @@ def tracking_error(
             f"q_desired and qd_desired must have shape {expected}, "
             f"got {tuple(q_desired.shape)} and {tuple(qd_desired.shape)}"
         )
+    _reset(policy)
     state = state0
     states = [state0]
     total = torch.zeros(state.shape[:-1], dtype=state.dtype, device=state.device)

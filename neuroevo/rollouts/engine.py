@@ -11,7 +11,10 @@
 cart-poles `failed`), built in or a user's: the engine calls the plant's own `step` and
 `failed`, so the physics is stated once, in the plant's `_derivative`. `network` is a batched
 controller: one with `kernel_weights`/`kernel_forward` (`BatchedMLP`) is called through them,
-any other as `network(genomes, x)`; `genomes` is its (P, n_weights) population.
+one with memory through `kernel_weights`/`kernel_step` (`neuroevo.recurrent`: the loop carries
+its memory columns beside the state's, reset to `initial_memory` at the start, compacted and
+padded with them), any other as `network(genomes, x)`; `genomes` is its (P, n_weights)
+population.
 
 How it is fast (docs/design.md, section 4: at the paper's population of 100 the cost is per
 call, not per row):
@@ -76,7 +79,7 @@ from torch import Tensor
 from torch._higher_order_ops.while_loop import while_loop
 
 from neuroevo.rollouts.columns import SplitColumns
-from neuroevo.rollouts.eager import advance, tracking_error
+from neuroevo.rollouts.eager import ControllerPolicy, advance, tracking_error
 
 COMPILE_ENV = "NEUROEVO_COMPILE"
 COMPILE_LOG_ENV = "NEUROEVO_COMPILE_LOG"  # where a compile failure's full text goes
@@ -117,8 +120,9 @@ class RolloutStats:
 # Each runs the closed loop of the plant's own `step` (and `failed`) and the controller's own
 # forward inside one compiled `while_loop`: `steps` steps unrolled per iteration, iterations
 # until `n_steps` are done (or, for the cart-poles, nobody is left), so a call costs one
-# launch for hundreds of steps. The state travels as its columns, the graph pass of
-# `neuroevo.rollouts.columns` splits every (P, n) intermediate into them, and the whole loop
+# launch for hundreds of steps. The state travels as its columns, followed by the columns of
+# the controller's memory (none for a feed-forward controller); the graph pass of
+# `neuroevo.rollouts.columns` splits every (P, n) intermediate into columns, and the whole loop
 # body becomes one loop over the population. Sub-steps past `n_steps` change nothing.
 
 def _columns(state):
@@ -126,31 +130,48 @@ def _columns(state):
     return tuple(c.clone() for c in state.unbind(-1))
 
 
+def _loop_columns(network, state0):
+    """The loop's columns at the start: the state's, then the controller's initial memory's."""
+    memory = network.initial_memory(len(state0), state0.dtype, state0.device) \
+        if hasattr(network, "step") else state0[:, :0]
+    return _columns(torch.cat((state0, memory), -1))
+
+
 def _controller(network):
-    """(weights of a batch, forward(weights, x)): the controller's kernel form where it has
-    one (`BatchedMLP.kernel_weights`/`kernel_forward`), else its own call on the genomes."""
+    """(weights of a batch, step(weights, memory columns, x) -> (outputs, memory columns)): the
+    controller's kernel form where it has one (`BatchedMLP.kernel_weights`/`kernel_forward`,
+    no memory; `kernel_weights`/`kernel_step` of `neuroevo.recurrent`), else its own call on
+    the genomes."""
+    if hasattr(network, "kernel_step"):
+        return network.kernel_weights, network.kernel_step
+    if hasattr(network, "step"):
+        raise ValueError(f"{type(network).__name__} has memory (step) but no kernel_weights/"
+                         f"kernel_step, which the compiled engine needs; run it with compile=False")
     if hasattr(network, "kernel_forward"):
-        return network.kernel_weights, network.kernel_forward
-    return (lambda genomes: (genomes,)), (lambda weights, x: network(weights[0], x))
+        return network.kernel_weights, lambda weights, memory, x: (
+            network.kernel_forward(weights, x), memory)
+    return (lambda genomes: (genomes,)), lambda weights, memory, x: (network(weights[0], x), memory)
 
 
 def _cart_pole_kernel(plant, network, steps):
-    forward = _controller(network)[1]
+    controller, n_state = _controller(network)[1], plant.n_state
 
     def kernel(columns, alive, count, weights, n_steps):
         def cond(i, columns, alive, count):
             return (i * steps < n_steps) & alive.any()
 
         def body(i, columns, alive, count):
-            state = torch.stack(columns, -1)
+            state, memory = torch.stack(columns[:n_state], -1), columns[n_state:]
             for j in range(steps):
-                nxt = plant.step(state, forward(weights, state).squeeze(-1))
+                u, next_memory = controller(weights, memory, state)
+                nxt = plant.step(state, u.squeeze(-1))
                 active = i * steps + j < n_steps
                 stepped = alive & ~plant.failed(nxt) & active  # took the step and survived it
                 alive = stepped | (alive & ~active)
                 count = count + stepped
                 state = torch.where(stepped.unsqueeze(-1), nxt, state)
-            return i + 1, _columns(state), alive, count
+                memory = tuple(torch.where(stepped, m, old) for m, old in zip(next_memory, memory))
+            return i + 1, _columns(state) + memory, alive, count
 
         start = torch.zeros((), dtype=torch.int64, device=alive.device)
         iterations, columns, alive, count = while_loop(cond, body, (start, columns, alive, count))
@@ -162,25 +183,26 @@ def _cart_pole_kernel(plant, network, steps):
 def _arm_kernel(plant, network, torque_scale, steps):
     """`tracking_error`'s step: errors against the path rows of `q_path`/`qd_path`, their
     squares integrated into `total`, the torques, the step."""
-    forward, dt, n_joints = _controller(network)[1], plant.dt, len(torque_scale)
+    controller, dt, n_joints = _controller(network)[1], plant.dt, len(torque_scale)
 
     def kernel(columns, total, weights, q_path, qd_path, n_steps):
         def cond(i, columns, total):
             return i * steps < n_steps
 
         def body(i, columns, total):
-            state = torch.stack(columns, -1)
+            state, memory = torch.stack(columns[:2 * n_joints], -1), columns[2 * n_joints:]
             for j in range(steps):
                 row = i * steps + j
                 q, qd = (path.index_select(0, row.view(1)) for path in (q_path, qd_path))
                 errors = torch.cat((q - state[..., :n_joints], qd - state[..., n_joints:]), -1)
-                torques = forward(weights, errors) * torch.tensor(
-                    torque_scale, dtype=state.dtype, device=state.device)
+                y, next_memory = controller(weights, memory, errors)
+                torques = y * torch.tensor(torque_scale, dtype=state.dtype, device=state.device)
                 nxt = plant.step(state, torques.squeeze(-1) if n_joints == 1 else torques)
                 active = row < n_steps
                 total = torch.where(active, total + errors.square().sum(-1) * dt, total)
                 state = torch.where(active, nxt, state)
-            return i + 1, _columns(state), total
+                memory = tuple(torch.where(active, m, old) for m, old in zip(next_memory, memory))
+            return i + 1, _columns(state) + memory, total
 
         start = torch.zeros((), dtype=torch.int64, device=total.device)
         _, columns, total = while_loop(cond, body, (start, columns, total))
@@ -325,13 +347,14 @@ def _padded(size, *tensors):
 # --- cart-poles -------------------------------------------------------------------------------
 
 class _FusedBatch:
-    """The current cart-pole batch in the kernel's layout (the state's columns, the
-    controller's `kernel_weights`), advanced by the compiled kernel, one call per advance."""
+    """The current cart-pole batch in the kernel's layout (the state's columns and the
+    controller's memory columns, the controller's `kernel_weights`), advanced by the compiled
+    kernel, one call per advance."""
 
     def __init__(self, kernel, step_fn, steps, network, genomes, state0):
         self.kernel, self.step_fn, self.steps, self.calls = kernel, step_fn, steps, 0
         self.weights = _controller(network)[0](genomes)
-        self.columns = tuple(c.clone() for c in state0.unbind(-1))
+        self.columns, self.n_state = _loop_columns(network, state0), state0.shape[-1]
 
     def advance(self, alive, count, n_steps):
         """Up to `n_steps` steps (fewer once nobody is alive); returns the steps run too."""
@@ -347,25 +370,27 @@ class _FusedBatch:
         self.weights = tuple(w[..., index] for w in self.weights)
 
     def final_state(self):
-        return torch.stack(self.columns, -1)
+        return torch.stack(self.columns[:self.n_state], -1)
 
 
 class _EagerBatch:
-    """The current cart-pole batch as (P, n) states and (P, n_weights) genomes, advanced by
+    """The current cart-pole batch as (P, n) states and the controller's policy on the
+    (P, n_weights) genomes (`ControllerPolicy`, with its memory), advanced by
     `neuroevo.rollouts.eager.advance`, the loop of `balance_steps`, with the network's `baddbmm`."""
 
     def __init__(self, plant, network, genomes, state0):
-        self.plant, self.network, self.genomes, self.state = plant, network, genomes, state0
-        self.calls = 0
+        self.plant, self.state, self.calls = plant, state0, 0
+        self.policy = ControllerPolicy(network, genomes, lambda y: y.squeeze(-1))
 
     def advance(self, alive, count, n_steps):
         self.calls += n_steps
-        policy = lambda state: self.network(self.genomes, state).squeeze(-1)  # noqa: E731
-        self.state, alive, count = advance(self.plant, policy, self.state, alive, count, n_steps)
+        self.state, alive, count = advance(self.plant, self.policy, self.state, alive, count,
+                                           n_steps)
         return alive, count, n_steps
 
     def keep(self, index):
-        self.state, self.genomes = self.state[index], self.genomes[index]
+        self.state = self.state[index]
+        self.policy.keep(index)
 
     def final_state(self):
         return self.state
@@ -376,13 +401,17 @@ def balance_steps_fast(
     check_every: int = 50, steps_per_call: int | None = None, shrink: float | None = None,
     compile: bool | None = None, return_state: bool = False, stats: RolloutStats | None = None,
 ) -> Tensor | tuple[Tensor, Tensor]:
-    """Steps each individual of a `BatchedMLP` population survives on a cart-pole, LongTensor
-    (P,): `neuroevo.rollouts.eager.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1),
-    state0, max_steps)`, computed with the fused compiled step (see the module docstring).
+    """Steps each individual of a batched controller's population survives on a cart-pole,
+    LongTensor (P,): `neuroevo.rollouts.eager.balance_steps(plant, ControllerPolicy(network,
+    genomes, lambda y: y.squeeze(-1)), state0, max_steps)` (for a `BatchedMLP`, the policy
+    s -> network(genomes, s).squeeze(-1)), computed with the fused compiled step (see the module
+    docstring).
 
     Args:
         plant: a cart-pole (`step`, `failed`, `n_state`, `dt`, `integrator`).
-        network: a `BatchedMLP` with `plant.n_state` inputs and one output.
+        network: a `BatchedMLP`, or a controller with memory (`neuroevo.recurrent`), with
+            `plant.n_state` inputs and one output; each row's memory starts from its
+            `initial_memory`.
         genomes: (P, network.n_weights) weights, a row an individual, float32 or float64;
             the rollout runs in their dtype and on their device.
         state0: (P, plant.n_state) start states, of the same dtype and device.
@@ -488,15 +517,17 @@ def tracking_error_fast(
     steps_per_call: int | None = None, compile: bool | None = None,
     stats: RolloutStats | None = None,
 ) -> Tensor:
-    """Integrated squared tracking error of each individual of a `BatchedMLP` population on an
-    arm, (P,): `neuroevo.rollouts.eager.tracking_error(plant, policy, q_desired, qd_desired, state0,
-    n_steps)` with the policy e -> network(genomes, e) * torque_scale (one torque per joint;
+    """Integrated squared tracking error of each individual of a batched controller's
+    population on an arm, (P,): `neuroevo.rollouts.eager.tracking_error(plant, policy, q_desired,
+    qd_desired, state0, n_steps)` with the policy e -> network(genomes, e) * torque_scale (its
+    `ControllerPolicy` for a controller with memory; one torque per joint;
     squeezed to (P,) for one joint), computed with the fused compiled step. +inf for an
     individual whose trajectory goes non-finite.
 
     Args:
         plant: an arm with J joints (state (q, q_dot), 2 J wide; `step`, `dt`, `integrator`).
-        network: a `BatchedMLP` with 2 J inputs (the errors e, e_dot) and J outputs.
+        network: a `BatchedMLP` or a controller with memory, with 2 J inputs (the errors e,
+            e_dot) and J outputs.
         genomes: (P, network.n_weights), float32 or float64; state0: (P, 2 J), alike.
         q_desired, qd_desired: the path (n_steps, J) at t_k = k plant.dt.
         torque_scale: N m per unit of network output, one number or one per joint.
@@ -525,11 +556,11 @@ def tracking_error_fast(
     stats.steps = stats.calls = n_steps
     scale_t = torch.tensor(scale, dtype=genomes.dtype, device=genomes.device)
 
-    def policy(errors):
-        torques = network(genomes, errors) * scale_t
-        return torques.squeeze(-1) if n_joints == 1 else torques
+    def torques(y):
+        return (y * scale_t).squeeze(-1) if n_joints == 1 else y * scale_t
 
-    return tracking_error(plant, policy, q_desired, qd_desired, state0, n_steps)
+    return tracking_error(plant, ControllerPolicy(network, genomes, torques), q_desired,
+                          qd_desired, state0, n_steps)
 
 
 def _fused_tracking(kernel, steps, network, genomes, state0, q_desired, qd_desired, n_steps,
@@ -546,9 +577,9 @@ def _fused_tracking(kernel, steps, network, genomes, state0, q_desired, qd_desir
     q_path, qd_path = (torch.cat((p.to(state0), p.new_zeros(rows - n_steps, n_joints).to(state0)))
                        for p in (q_desired, qd_desired))
     total = torch.zeros(len(genomes), dtype=state0.dtype, device=state0.device)
-    columns, total = step_fn(tuple(c.clone() for c in state0.unbind(-1)), total,
+    columns, total = step_fn(_loop_columns(network, state0), total,
                              _controller(network)[0](genomes), q_path, qd_path,
                              torch.tensor(n_steps, device=state0.device))
     stats.steps, stats.calls = n_steps, 1
-    finite = torch.isfinite(total) & torch.isfinite(torch.stack(columns)).all(0)
+    finite = torch.isfinite(total) & torch.isfinite(torch.stack(columns[:2 * n_joints])).all(0)
     return torch.where(finite, total, torch.full_like(total, math.inf))

@@ -7,10 +7,10 @@ import torch
 
 from neuroevo.rollouts import engine
 from neuroevo.rollouts.engine import ROLLOUTS
-from neuroevo.controllers import BatchedMLP
+from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.analysis.plots import panels
 from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
-from neuroevo.rollouts.eager import quintic_path, tracking_error
+from neuroevo.rollouts.eager import ControllerPolicy, quintic_path, tracking_error
 from plants import OneLinkArm, TwoLinkArm
 from plants._base import INTEGRATORS
 
@@ -21,7 +21,10 @@ class ArmTask:
 
     The network is the paper's "nonlinear PD-type controller": it sees the errors and their
     derivatives (2 inputs per joint) plus a bias, has ``hidden`` units (4 in the paper) plus
-    a bias, and one output per joint scaled to ``torque_scale`` N m for that joint. The
+    a bias, and one output per joint scaled to ``torque_scale`` N m for that joint;
+    ``controller`` = ``"elman"`` or ``"fully_recurrent"`` makes it a recurrent network of
+    `neuroevo.recurrent` with ``hidden`` recurrent units (the fully recurrent one needs one a
+    joint at least), its memory reset at the start of every rollout. The
     fitness is eq. (20) read as ``1 / integral (sum_i e_i^2 + e_i_dot^2) dt``; a trajectory
     that diverges scores 0. The arm starts on the path (zero initial errors, as the paper).
 
@@ -45,6 +48,8 @@ class ArmTask:
 
     links: int = setting(1, choices=(1, 2))
     hidden: int = setting(4, 1, MAX_HIDDEN)
+    # the network: the paper's feed-forward one, or a recurrent one (neuroevo.recurrent)
+    controller: str = setting("mlp", choices=tuple(CONTROLLERS))
     torque_scale: list = setting([100.0], 0, 1e6, lo_open=True, unit="N m")  # per joint
     duration: float = setting(1.0, 0, 1, lo_open=True, unit="s")  # eq. (19)'s path spans [0, 1] s
     dt: float = setting(0.001, 0, 1, lo_open=True, unit="s")
@@ -69,7 +74,7 @@ class ArmTask:
         plant_cls = OneLinkArm if self.links == 1 else TwoLinkArm
         self.plant = plant_cls(dt=self.dt, integrator=self.integrator)
         self.model = self._nominal_model(plant_cls)
-        self.network = BatchedMLP(2 * self.links, self.hidden, self.links)
+        self.network = build_controller(self.controller, 2 * self.links, self.hidden, self.links)
         self.n_genes = self.network.n_weights
         self.torch_dtype = getattr(torch, self.dtype)
         self.n_steps = round(self.duration / self.dt)
@@ -80,9 +85,10 @@ class ArmTask:
 
     def policy(self, genomes):
         read = self.encoder()
+        controller = ControllerPolicy(self.network, genomes)
 
         def torques(errors):
-            tau = self.network(genomes, read(errors)) * self.scale
+            tau = controller(read(errors)) * self.scale
             return tau.squeeze(-1) if self.links == 1 else tau
         return torques
 

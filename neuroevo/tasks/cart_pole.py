@@ -8,11 +8,11 @@ import torch
 
 from neuroevo.rollouts import engine
 from neuroevo.rollouts.engine import ROLLOUTS
-from neuroevo.controllers import BatchedMLP
+from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.tasks.generalization import N_STATES, generalization_score
 from neuroevo.analysis.plots import panels
 from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
-from neuroevo.rollouts.eager import balance_steps, simulate
+from neuroevo.rollouts.eager import ControllerPolicy, balance_steps, simulate
 from plants import DoublePole, SinglePole
 from plants._base import INTEGRATORS
 
@@ -42,7 +42,10 @@ class CartPoleTask:
     `neuroevo.tasks.generalization` (`champion_test`).
 
     ``hidden = 0`` is the literature's network without a hidden layer (the inputs and a bias
-    feed the output). ``robust_starts`` > 0 makes the success test robust: a controller that
+    feed the output). ``controller`` = ``"elman"`` or ``"fully_recurrent"`` makes the network a
+    recurrent one of `neuroevo.recurrent` with ``hidden`` (>= 1) recurrent units, its memory
+    reset at the start of every rollout; with ``observation = "positions"`` it is the
+    literature's non-Markov double pole with memory. ``robust_starts`` > 0 makes the success test robust: a controller that
     passes it must also balance ``max_steps`` from each of ``robust_starts`` start states whose
     first pole angle is moved by at most ``robust_perturbation`` rad (`robust_offsets`), so a
     success that rests on the rounding of one trajectory does not count.
@@ -55,6 +58,8 @@ class CartPoleTask:
     angle_limit_deg: float = setting(15.0, 0, 90, lo_open=True, unit="degrees")
     track_limit: float = setting(2.4, 0, 1000, lo_open=True, unit="m")
     hidden: int = setting(10, 0, MAX_HIDDEN)  # 0: no hidden layer, the literature's small network
+    # the network: the paper's feed-forward one, or a recurrent one (neuroevo.recurrent)
+    controller: str = setting("mlp", choices=tuple(CONTROLLERS))
     force_scale: float = setting(10.0, 0, 1e6, lo_open=True, unit="N")
     dt: float = setting(0.01, 0, 1, lo_open=True, unit="s")
     integrator: str = setting("euler", choices=tuple(INTEGRATORS))
@@ -95,11 +100,12 @@ class CartPoleTask:
         self.plant = plant_cls(angle_limit=math.radians(self.angle_limit_deg),
                                track_limit=self.track_limit, dt=self.dt, integrator=self.integrator,
                                **extra)
-        self.network = BatchedMLP(self.plant.n_state, self.hidden, 1, output_scale=self.force_scale)
+        self.network = build_controller(self.controller, self.plant.n_state, self.hidden, 1,
+                                        output_scale=self.force_scale)
         # the observed state entries: all, or the cart position and the pole angles
         self.inputs = tuple(range(self.plant.n_state)) if self.observation == "state" else \
             (0,) + self.plant.angle_indices
-        self.n_genes = BatchedMLP(len(self.inputs), self.hidden, 1).n_weights
+        self.n_genes = build_controller(self.controller, len(self.inputs), self.hidden, 1).n_weights
         self.torch_dtype = getattr(torch, self.dtype)
         if self.input_scale is not None and (len(self.input_scale) != len(self.inputs) or
                                              not all(0 < v < math.inf for v in self.input_scale)):
@@ -110,7 +116,9 @@ class CartPoleTask:
     def full_weights(self, genomes):
         """(P, n_genes) genomes as weights of ``self.network``, which sees the whole state: the
         unobserved inputs get weight 0, so its outputs are those of the smaller network, and
-        an input's weights are divided by its ``input_scale``, so the network sees x / scale."""
+        an input's weights are divided by its ``input_scale``, so the network sees x / scale.
+        The inputs' weights are the genome's first block for every controller
+        (`neuroevo.recurrent`'s layout); the rest is copied as it is."""
         if len(self.inputs) == self.plant.n_state and self.input_scale is None:
             return genomes
         width = self.hidden or 1  # the columns of the matrix the inputs feed (no hidden layer: the output's)
@@ -128,8 +136,8 @@ class CartPoleTask:
         return state
 
     def policy(self, genomes):
-        weights = self.full_weights(genomes)
-        return lambda state: self.network(weights, state).squeeze(-1)
+        """The controllers of ``genomes`` as one policy, state -> force (`ControllerPolicy`)."""
+        return ControllerPolicy(self.network, self.full_weights(genomes), lambda y: y.squeeze(-1))
 
     def balance(self, population, state0, n_steps):
         """Steps each controller balances from its start state, at most ``n_steps``."""
