@@ -22,6 +22,9 @@ SINGLE_POLE = [str(RECIPES / "single_pole.toml"), "--quiet", *sum((["--set", s] 
     "task.max_steps=2000", "task.figure_steps=20", "population.size=21", "run.generations=5")), [])]
 ASAGA = [str(RECIPES / "sysid_asaga.toml"), "--quiet", *sum((["--set", s] for s in (
     "population.size=21", "run.checkpoint_every=1")), [])]
+RECURRENT = [str(RECIPES / "double_pole_nonmarkov_recurrent_mga.toml"), "--quiet", *sum((
+    ["--set", s] for s in ("task.max_steps=2000", "task.eval_steps=200", "population.size=13",
+                           "run.generations=3", "run.figures=false")), [])]
 
 
 def torchrun(*args):
@@ -82,6 +85,14 @@ def test_two_processes_end_exactly_as_one(one_process_study, tmp_path, same_end)
     same_end(tmp_path / "two", one_process_study / "seed-0")
     assert json.loads(done.stdout[done.stdout.index("{"):done.stdout.index("}") + 1])["generations"] == 5
     assert done.stdout.count("run folder:") == 1  # rank 0 alone reports
+
+
+def test_two_processes_end_exactly_as_one_with_a_recurrent_controller(tmp_path, same_end):
+    """Each rank's rows start from their own zero memory (neuroevo.recurrent)."""
+    assert cli.main(["run", *RECURRENT, "--out", str(tmp_path / "one")]) == 0
+    done = torchrun("-m", "neuroevo", "run", *RECURRENT, "--out", tmp_path / "two")
+    assert done.returncode == 0, done.stderr
+    same_end(tmp_path / "two", tmp_path / "one")
 
 
 def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path, same_end, outcome):
