@@ -15,7 +15,8 @@ f(a) = tanh(a / 2), bias nodes set to ``bias``), each individual's weights one r
   "Neuroevolution strategies for episodic reinforcement learning", J. Algorithms 64, 2009):
   ``n_units`` neurons, each seeing the inputs, the bias and every neuron's previous activation,
   h_t = f(W_in [x_t; bias] + W_rec h_{t-1}); the outputs are the first ``n_outputs`` neurons,
-  y_t = output_scale h_t[:n_outputs]. One unit and one output: y_t = f(w . x_t + b + w_self y_{t-1}).
+  y_t = output_scale h_t[:n_outputs]. One unit and one output:
+  y_t = f(w . x_t + b + w_self y_{t-1}).
 
 Genome layout (one individual's row, each matrix flattened row major): ``W_in`` ``(n_inputs + 1,
 width)``, the last row the bias node's weights, exactly `BatchedMLP`'s first block with
@@ -43,7 +44,8 @@ from neuroevo.recipe import SettingError
 
 class _Recurrent:
     """The recurrent layer both networks share: ``width`` units, h_t = f(W_in [x_t; bias] +
-    W_rec h_{t-1}); a subclass adds its output (`_outputs`, `_kernel_outputs`)."""
+    W_rec h_{t-1}); a subclass adds its outputs (`_outputs`, and for the kernel form
+    `_kernel_readout` and `_kernel_outputs`) and its `to_module`."""
 
     def __init__(self, n_inputs, width, n_outputs, output_scale, bias, n_readout_weights):
         self.n_inputs, self.n_outputs, self.n_memory = n_inputs, n_outputs, width
@@ -55,7 +57,8 @@ class _Recurrent:
         """Split ``(P, n_weights)`` genomes into ``W_in`` ``(P, n_inputs + 1, width)``, ``W_rec``
         ``(P, width, width)`` and the readout's ``(P, rest)`` (views, no copy)."""
         if genome.ndim != 2 or genome.shape[1] != self.n_weights:
-            raise ValueError(f"genome must have shape (P, {self.n_weights}), got {tuple(genome.shape)}")
+            raise ValueError(f"genome must have shape (P, {self.n_weights}), "
+                             f"got {tuple(genome.shape)}")
         P, width, end = genome.shape[0], self.n_memory, self.n_input_weights + self.n_memory**2
         w_in = genome[:, :self.n_input_weights].view(P, self.n_inputs + 1, width)
         w_rec = genome[:, self.n_input_weights:end].view(P, width, width)
@@ -115,12 +118,14 @@ class BatchedElman(_Recurrent):
                          (n_hidden + 1) * n_outputs)
         self.n_hidden = n_hidden
 
+    def _w_out(self, readout):
+        return readout.view(len(readout), self.n_hidden + 1, self.n_outputs)
+
     def _outputs(self, h, readout):
-        w_out = readout.view(len(readout), self.n_hidden + 1, self.n_outputs)
-        return self.output_scale * bipolar_sigmoid(layer(h, w_out, self.bias))
+        return self.output_scale * bipolar_sigmoid(layer(h, self._w_out(readout), self.bias))
 
     def _kernel_readout(self, readout):
-        return (kernel_matrix(readout.view(len(readout), self.n_hidden + 1, self.n_outputs), self.bias),)
+        return (kernel_matrix(self._w_out(readout), self.bias),)
 
     def _kernel_outputs(self, h, weights):
         return [self.output_scale * kernel_unit(h, weights[0], k) for k in range(self.n_outputs)]
@@ -128,8 +133,8 @@ class BatchedElman(_Recurrent):
     def to_module(self, genome):
         """Individual ``genome`` ``(n_weights,)`` as a `RecurrentModule`: a ``torch.nn.RNNCell``
         (tanh) and a ``torch.nn.Linear`` readout, every weight halved, since f(a) = tanh(a / 2)."""
-        w_in, w_rec, readout = (w[0] for w in self.unflatten(genome.unsqueeze(0)))
-        w_out = readout.view(self.n_hidden + 1, self.n_outputs)
+        w_in, w_rec, readout = self.unflatten(genome.unsqueeze(0))
+        w_in, w_rec, w_out = w_in[0], w_rec[0], self._w_out(readout)[0]
         linear = nn.Linear(self.n_hidden, self.n_outputs, dtype=genome.dtype, device=genome.device)
         with torch.no_grad():
             linear.weight.copy_(w_out[:-1].T / 2)

@@ -46,8 +46,9 @@ def reference(kind, genome, xs, n_in, width, n_out, scale, bias):
         h = [float(v) for v in h]
         if kind == "elman":
             features = h + [bias]
-            y = [scale * float(f(torch.tensor(sum(features[j] * float(w_out[j, k]) for j in range(width + 1)),
-                                              dtype=F64))) for k in range(n_out)]
+            y = [scale * float(f(torch.tensor(
+                sum(features[j] * float(w_out[j, k]) for j in range(width + 1)), dtype=F64)))
+                for k in range(n_out)]
         else:
             y = [scale * v for v in h[:n_out]]
         ys.append(y)
@@ -85,8 +86,8 @@ def test_the_batched_recurrence_equals_one_individual_at_a_time(kind):
     y, memory = net.step(genomes, torch.zeros(5, 6, width, dtype=F64), xs)
     assert y.shape == (5, 6, 2) and memory.shape == (5, 6, width)
     for t in range(6):  # each from zero memory
-        torch.testing.assert_close(y[:, t], net.step(genomes, net.initial_memory(5, F64), xs[:, t])[0],
-                                   rtol=1e-12, atol=1e-12)
+        alone, _ = net.step(genomes, net.initial_memory(5, F64), xs[:, t])
+        torch.testing.assert_close(y[:, t], alone, rtol=1e-12, atol=1e-12)
 
 
 def test_one_fully_recurrent_unit_is_a_self_recurrent_neuron():
@@ -106,7 +107,8 @@ def test_memory_matters_and_elman_without_recurrent_weights_is_the_mlp():
     elman, mlp = BatchedElman(4, 10, 1, output_scale=10.0), BatchedMLP(4, 10, 1, output_scale=10.0)
     mlp_genomes = genomes_of(mlp, 6)
     n_in = 5 * 10
-    genomes = torch.cat((mlp_genomes[:, :n_in], torch.zeros(6, 100, dtype=F64), mlp_genomes[:, n_in:]), 1)
+    genomes = torch.cat((mlp_genomes[:, :n_in], torch.zeros(6, 100, dtype=F64),
+                         mlp_genomes[:, n_in:]), 1)
     recurrent = genomes.clone()
     recurrent[:, n_in:n_in + 100] = 0.5
     xs = torch.randn(4, 6, 4, generator=torch.Generator().manual_seed(3), dtype=F64)
@@ -172,11 +174,17 @@ def test_bad_sizes_and_shapes_raise():
         net.step(torch.zeros(3, 17), torch.zeros(3, 3), torch.zeros(3, 4))
 
 
+def forces(net, genomes):
+    """The cart-pole policy of a controller: its one output, the force, as (P,)."""
+    return ControllerPolicy(net, genomes, lambda y: y.squeeze(-1))
+
+
 def single_pole_population(kind, size=200, hidden=3, dtype=F64, seed=0):
     plant = SinglePole()
     net = NETWORKS[kind](4, hidden, 1, output_scale=10.0)
     genomes = genomes_of(net, size, scale=1.0, seed=seed, dtype=dtype)
-    state0 = (torch.rand(size, 4, generator=torch.Generator().manual_seed(seed + 1), dtype=dtype) - 0.5) * 0.2
+    generator = torch.Generator().manual_seed(seed + 1)
+    state0 = (torch.rand(size, 4, generator=generator, dtype=dtype) - 0.5) * 0.2
     return plant, net, genomes, state0
 
 
@@ -184,7 +192,7 @@ def test_every_rollout_starts_from_fresh_memory():
     """One policy object used for several rollouts: each starts from the initial memory, so
     the same genomes' rollouts are identical, after any other rollout."""
     plant, net, genomes, state0 = single_pole_population("elman")
-    policy = ControllerPolicy(net, genomes, lambda y: y.squeeze(-1))
+    policy = forces(net, genomes)
     first = balance_steps(plant, policy, state0, 500)
     assert policy.memory.abs().sum() > 0  # the rollout left memory behind
     assert len(set(first.tolist())) > 10
@@ -192,9 +200,8 @@ def test_every_rollout_starts_from_fresh_memory():
     trajectory = simulate(plant, policy, state0, 50)
     simulate(plant, policy, state0[torch.randperm(200)], 80)
     assert torch.equal(simulate(plant, policy, state0, 50), trajectory)
-    assert torch.equal(balance_steps(plant, ControllerPolicy(net, genomes, lambda y: y.squeeze(-1)),
-                                     state0, 500), first)
-    carried, fresh = (ControllerPolicy(net, genomes, lambda y: y.squeeze(-1)) for _ in range(2))
+    assert torch.equal(balance_steps(plant, forces(net, genomes), state0, 500), first)
+    carried, fresh = forces(net, genomes), forces(net, genomes)
     carried(state0)  # a step outside any rollout: the memory it leaves changes the next force
     assert not torch.equal(carried(state0), fresh(state0))
 
@@ -202,7 +209,7 @@ def test_every_rollout_starts_from_fresh_memory():
 @pytest.mark.parametrize("kind", NETWORKS)
 def test_eager_compaction_keeps_each_rows_memory(kind):
     plant, net, genomes, state0 = single_pole_population(kind)
-    expected = balance_steps(plant, ControllerPolicy(net, genomes, lambda y: y.squeeze(-1)), state0, 700)
+    expected = balance_steps(plant, forces(net, genomes), state0, 700)
     stats = RolloutStats()
     steps = balance_steps_fast(plant, net, genomes, state0, 700, compile=False, shrink=0.9,
                                check_every=7, stats=stats)
@@ -228,8 +235,9 @@ def test_the_compiled_engine_refuses_a_controller_with_memory_but_no_kernel_form
     plant, _, genomes, state0 = single_pole_population("elman", size=8, hidden=2)
     with pytest.raises(ValueError, match="kernel_step"):
         balance_steps_fast(plant, OnlyStep(), genomes, state0, 10, compile=True)
-    expected = balance_steps(plant, ControllerPolicy(OnlyStep(), genomes, lambda y: y.squeeze(-1)), state0, 100)
-    assert torch.equal(balance_steps_fast(plant, OnlyStep(), genomes, state0, 100, compile=False), expected)
+    expected = balance_steps(plant, forces(OnlyStep(), genomes), state0, 100)
+    steps = balance_steps_fast(plant, OnlyStep(), genomes, state0, 100, compile=False)
+    assert torch.equal(steps, expected)
 
 
 def non_markov_task(kind, **settings):
@@ -254,11 +262,13 @@ def test_full_weights_give_the_observed_networks_outputs(kind):
 
 
 def test_bad_controller_settings_name_their_key():
-    with pytest.raises(SettingError, match="controller must be one of 'mlp', 'elman', 'fully_recurrent'") as error:
+    choices = "controller must be one of 'mlp', 'elman', 'fully_recurrent'"
+    with pytest.raises(SettingError, match=choices) as error:
         CartPoleTask(controller="lstm")
     assert error.value.key == "controller"
     for kind in NETWORKS:
-        with pytest.raises(SettingError, match=f"hidden must be at least 1 with controller = '{kind}'") as error:
+        too_small = f"hidden must be at least 1 with controller = '{kind}'"
+        with pytest.raises(SettingError, match=too_small) as error:
             CartPoleTask(controller=kind, hidden=0)
         assert error.value.key == "hidden"
     with pytest.raises(SettingError, match="hidden must be at least 2") as error:
@@ -358,15 +368,15 @@ def double_pole_population(size=64):
     plant = DoublePole()
     net = BatchedElman(6, 2, 1, output_scale=10.0)
     genomes = genomes_of(net, size, scale=1.0)
-    state0 = (torch.rand(size, 6, generator=torch.Generator().manual_seed(7), dtype=F64) - 0.5) * 0.2
+    generator = torch.Generator().manual_seed(7)
+    state0 = (torch.rand(size, 6, generator=generator, dtype=F64) - 0.5) * 0.2
     genomes[3, 5] = math.nan
     state0[4, 2] = 0.5
     return plant, net, genomes, state0
 
 
 def eager_reference(plant, net, genomes, state0, max_steps):
-    policy = ControllerPolicy(net, genomes, lambda y: y.squeeze(-1))
-    steps = balance_steps(plant, policy, state0, max_steps)
+    steps = balance_steps(plant, forces(net, genomes), state0, max_steps)
     _, state = balance_steps_fast(plant, net, genomes, state0, max_steps, compile=False,
                                   shrink=0.0, return_state=True)
     return steps, state
