@@ -51,7 +51,7 @@ HUGE_IS_VALID = {"1e308", "2**64", "10**30"}
 VALID = {**{key: {"zero"} for key in ZERO_IS_VALID},
          "task.black_box": {"true", "false"}, "run.stop_on_success": {"true", "false"},
          "task.input_scale": {"three"},  # one a non-Markov input: x, theta1, theta2
-         "run.figures": {"true", "false"},
+         "run.figures": {"true", "false"}, "task.bias": {"true", "false"},
          # the Gymnasium task: no kwargs; the spec's step limit; a module read only with
          # policy = "module"; any return as the threshold to reach
          "task.env_kwargs": {"empty list"}, "task.max_episode_steps": {"zero"},
