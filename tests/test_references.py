@@ -123,7 +123,8 @@ def test_the_table_command_runs_on_a_tiny_budget(tmp_path, monkeypatch):
                         lambda task, genome: scored.append(genome.shape) or 7)
     tasks = {k: v for k, v in references.TASKS.items() if "single" in k}
     monkeypatch.setattr(references, "TASKS", tasks)
-    monkeypatch.setattr(references, "BENCHMARK", [row for row in references.BENCHMARK if "native" in row[1]])
+    monkeypatch.setattr(references, "BENCHMARK", [row for row in references.BENCHMARK
+                                                  if "native" in row[1] and row[0] == references.MARKOV])
     out = tmp_path / "refs"
     assert references.main(["--seeds", "0", "--out", str(out), "--tiny"]) == 0
     table = json.loads((out / "table.json").read_text())

@@ -62,15 +62,24 @@ TUNINGS = {
               "generations": None, "candidates": {f"sigma0 {sigma}": [f"optimizer.sigma0={sigma}"]
                                                   for sigma in (0.5, 1.0, 2.0)}}
        for name in ("cmaes", "snes")},
+    # the non-Markov task with memory: the fully recurrent network's size and CMA-ES's sigma0,
+    # at a budget of 3,000 evaluations (10 tuning seeds: a run that fails costs minutes)
+    "nonmarkov": {"recipe": "double_pole_nonmarkov_recurrent_cmaes.toml", "seeds": tuple(range(100, 110)),
+                  "generations": 300, "candidates": {
+                      "2 units, sigma0 1": [],
+                      "2 units, sigma0 0.5": ["optimizer.sigma0=0.5"],
+                      "2 units, sigma0 2": ["optimizer.sigma0=2.0"],
+                      "3 units, sigma0 1": ["task.hidden=3", "population.size=12"]}},
 }
 TUNING_SEEDS = TUNINGS["paper network"]["seeds"]  # recipes/double_pole_tuned.toml's
 
-PAPER, LINEAR = "paper (10 hidden)", "linear, no bias"
+MARKOV, NON_MARKOV = "standard double pole, Markov", "standard double pole, non-Markov"
+PAPER, LINEAR, RECURRENT = "paper (10 hidden)", "linear, no bias", "fully recurrent, 2 units, no bias"
 TASKS = {  # task: (recipe, generations of the full budget, of 100 controllers each)
     "single pole (paper)": ("single_pole.toml", 100),
     "double pole (paper)": ("double_pole.toml", 150),
-    "standard double pole, Markov": ("double_pole_standard.toml", 150),
-    "standard double pole, non-Markov": ("double_pole_standard_nonmarkov.toml", 100),
+    MARKOV: ("double_pole_standard.toml", 150),
+    NON_MARKOV: ("double_pole_standard_nonmarkov.toml", 100),
 }
 OPTIMIZERS = {  # optimizer: the recipe whose [optimizer] table it is (None: the task's own)
     "MGA": None,
@@ -78,19 +87,28 @@ OPTIMIZERS = {  # optimizer: the recipe whose [optimizer] table it is (None: the
     "random search": "double_pole_random_search.toml",
     "CMA-ES": "double_pole_cmaes.toml",
 }
-TUNED = ("standard double pole, Markov", "MGA tuned", "double_pole_tuned.toml")
+TUNED = (MARKOV, "MGA tuned", "double_pole_tuned.toml")
 BENCHMARK = [  # (task, optimizer, network, recipe): whole recipes, their own population and budget
-    ("standard double pole, Markov", "MGA", LINEAR, "double_pole_standard_linear.toml"),
-    ("standard double pole, Markov", "CMA-ES (native)", LINEAR, "double_pole_standard_cmaes.toml"),
-    ("standard double pole, Markov", "SNES", LINEAR, "double_pole_standard_snes.toml"),
+    (MARKOV, "MGA", LINEAR, "double_pole_standard_linear.toml"),
+    (MARKOV, "CMA-ES (native)", LINEAR, "double_pole_standard_cmaes.toml"),
+    (MARKOV, "SNES", LINEAR, "double_pole_standard_snes.toml"),
+    (NON_MARKOV, "MGA", RECURRENT, "double_pole_nonmarkov_recurrent_mga.toml"),
+    (NON_MARKOV, "CMA-ES (native)", RECURRENT, "double_pole_nonmarkov_recurrent_cmaes.toml"),
+    (NON_MARKOV, "SNES", RECURRENT, "double_pole_nonmarkov_recurrent_snes.toml"),
 ]
-PUBLISHED = [  # the standard Markov double pole: (method, network, evaluations to solve, source)
-    ("SANE", "", "12,600", "Stanley and Miikkulainen 2002, Table 1"),
-    ("ESP", "", "3,800", "Stanley and Miikkulainen 2002, Table 1"),
-    ("NEAT", "evolved", "3,600", "Stanley and Miikkulainen 2002, Table 1"),
-    ("CMA-ES", "6 hidden", "895", "Igel 2003"),
-    ("CoSyNE", "", "954", "Gomez, Schmidhuber and Miikkulainen 2008"),
-    ("CMA-NeuroES", "no hidden layer", "585 (mean), 491 (median)", "Heidrich-Meisner and Igel 2009"),
+PUBLISHED = [  # (task, method, network, evaluations to solve, source)
+    (MARKOV, "SANE", "", "12,600", "Stanley and Miikkulainen 2002, Table 1"),
+    (MARKOV, "ESP", "", "3,800", "Stanley and Miikkulainen 2002, Table 1"),
+    (MARKOV, "NEAT", "evolved", "3,600", "Stanley and Miikkulainen 2002, Table 1"),
+    (MARKOV, "CMA-ES", "6 hidden", "895", "Igel 2003"),
+    (MARKOV, "CoSyNE", "", "954", "Gomez, Schmidhuber and Miikkulainen 2008"),
+    (MARKOV, "CMA-NeuroES", "no hidden layer", "585 (mean), 491 (median)", "Heidrich-Meisner and Igel 2009"),
+    (NON_MARKOV, "ESP", "recurrent", "26,342", "Stanley and Miikkulainen 2002, Table 2"),
+    (NON_MARKOV, "NEAT", "evolved, recurrent", "6,929 (33,184 with the generalization test; "
+     "generalization 286)", "Stanley and Miikkulainen 2002, Table 2"),
+    (NON_MARKOV, "CoSyNE", "recurrent", "3,416", "Heidrich-Meisner and Igel 2009, Tables 6-7"),
+    (NON_MARKOV, "CMA-NeuroES", "recurrent", "1,141 (mean), 750 (median)",
+     "Heidrich-Meisner and Igel 2009, Tables 6-7"),
 ]
 SOURCES = [
     "K. O. Stanley and R. Miikkulainen, \"Evolving neural networks through augmenting topologies\", "
@@ -221,11 +239,11 @@ def format_table(rows):
                      f"{seed_text(r['seeds'])} | {round(r['success_rate'] * r['runs'])}/{r['runs']} | {solved} | "
                      f"{number(gen[1])} [{number(gen[0])}, {number(gen[2])}] | "
                      f"{fragile} | {r['wall_time_s']:,.0f} |")
-    for method, network, evaluations, source in PUBLISHED:
-        lines.append(f"| standard double pole, Markov | {method} (published: {source}) | {network} | | | | "
-                     f"{evaluations} | | | |")
-    lines += ["", "Published (the standard double pole with velocities; their own networks, "
-              "precision and success tests, not rerun here):", ""] + [f"- {source}" for source in SOURCES]
+    for task, method, network, evaluations, source in PUBLISHED:
+        lines.append(f"| {task} | {method} (published: {source}) | {network} | | | | {evaluations} | | | |")
+    lines += ["", "Published (the standard double pole, with the damping fitness where non-Markov; "
+              "their own networks, precision and success tests, not rerun here):", ""] + \
+        [f"- {source}" for source in SOURCES]
     return "\n".join(lines) + "\n"
 
 
