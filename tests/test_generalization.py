@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from neuroevo.rollouts import engine
-from neuroevo.tasks.generalization import GRID_STEPS, generalization_score, generalization_states
+from neuroevo.tasks.generalization import GRID_STEPS, generalization_passes, generalization_score, \
+    generalization_states
 from neuroevo.tasks.cart_pole import CartPoleTask
 from plant_checks import stabilizer
 
@@ -37,9 +38,9 @@ def test_the_grid_is_the_literatures_625_states():
 
 
 def test_the_score_counts_the_grid_states_balanced_for_1000_steps(monkeypatch):
-    """The score is the count of grid states whose rollout reaches 1,000 steps: checked with
-    a stand-in rollout (steps = 1000 where x > 0, else 999), which also sees the task's grid
-    states and the genome once a row, as the task's full-state weights."""
+    """The passes mark, and the score counts, the grid states whose rollout reaches 1,000
+    steps: checked with a stand-in rollout (steps = 1000 where x > 0, else 999), which also sees
+    the task's grid states and the genome once a row, as the task's full-state weights."""
     task = CartPoleTask(poles=2, observation="positions")
     genome = torch.rand(task.n_genes)
     seen = {}
@@ -50,6 +51,7 @@ def test_the_score_counts_the_grid_states_balanced_for_1000_steps(monkeypatch):
 
     monkeypatch.setattr(engine, "balance_steps_fast", rollout)
     assert generalization_score(task, genome) == 250  # 2 of the 5 x values are positive
+    assert torch.equal(generalization_passes(task, genome), generalization_states()[:, 0] > 0)
     assert seen["n_steps"] == GRID_STEPS and torch.equal(seen["states"], generalization_states(6, torch.float32))
     assert torch.equal(seen["weights"], task.full_weights(genome.unsqueeze(0)).expand(625, -1))
 

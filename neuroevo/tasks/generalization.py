@@ -24,22 +24,33 @@ GRID_STEPS = 1000  # steps balanced from a grid state that count a success
 GENERALIZES = 200  # successes of 625 that make a controller generalize
 
 
+def grid_values():
+    """The grid's 5 values of each of x (m), x_dot (m/s), theta1 (rad) and theta1_dot (rad/s):
+    the ``GRID_FRACTIONS`` of each range ``+-HALF_RANGES``, four lists."""
+    return [[f * (2 * h) - h for f in GRID_FRACTIONS] for h in HALF_RANGES]
+
+
 def generalization_states(n_state=6, dtype=torch.float64):
     """The 625 start states, (625, n_state): x varies slowest, theta1_dot fastest (NEAT's loop
     order); entries after the fourth (the short pole's angle and rate) are zero."""
     if n_state < len(HALF_RANGES):
         raise ValueError(f"n_state must be at least {len(HALF_RANGES)}, got {n_state}")
-    values = [[f * (2 * h) - h for f in GRID_FRACTIONS] for h in HALF_RANGES]
-    grid = torch.tensor(list(itertools.product(*values)), dtype=dtype)
+    grid = torch.tensor(list(itertools.product(*grid_values())), dtype=dtype)
     return torch.cat((grid, grid.new_zeros(len(grid), n_state - len(HALF_RANGES))), 1)
 
 
-def generalization_score(task, genome):
-    """How many of the 625 states a cart-pole task's controller (one genome, as the task's
-    population rows) balances ``GRID_STEPS`` steps from, under the task's plant and network:
-    the 625 rollouts as one batch of the fused engine (`neuroevo.rollouts.engine`; eager where
-    compiling is off), since a good controller's 625,000 steps take tens of seconds eagerly."""
+def generalization_passes(task, genome):
+    """(625,) bool, in the order of `generalization_states`: whether a cart-pole task's
+    controller (one genome, as the task's population rows) balances ``GRID_STEPS`` steps from
+    each state, under the task's plant and network: the 625 rollouts as one batch of the fused
+    engine (`neuroevo.rollouts.engine`; eager where compiling is off), since a good
+    controller's 625,000 steps take tens of seconds eagerly."""
     states = generalization_states(task.plant.n_state, dtype=task.torch_dtype)
     weights = task.full_weights(genome.unsqueeze(0)).expand(len(states), -1)
-    steps = engine.balance_steps_fast(task.plant, task.network, weights, states, GRID_STEPS)
-    return int((steps >= GRID_STEPS).sum())
+    return engine.balance_steps_fast(task.plant, task.network, weights, states, GRID_STEPS) >= GRID_STEPS
+
+
+def generalization_score(task, genome):
+    """How many of the 625 states the controller balances ``GRID_STEPS`` steps from: the sum of
+    `generalization_passes`."""
+    return int(generalization_passes(task, genome).sum())
