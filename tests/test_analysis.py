@@ -9,12 +9,15 @@ from matplotlib.figure import Figure
 
 from neuroevo.analysis import studies as analysis
 from neuroevo.analysis.studies import (RECIPES, ablation_row, arm_bp_folder, best_joint_angles, cart_trajectory,
-                               display_path, draw_cart, history_array, last_improvement, load_runs,
-                               markdown_table, merit, notebook_budget, quartiles, run_means, run_task,
+                               display_path, draw_cart, draw_generalization_map, generalization_map,
+                               history_array, last_improvement, linear_readout, load_runs, markdown_table,
+                               memory_trajectory, merit, notebook_budget, quartiles, run_means, run_task,
                                runs_folder, study)
 from neuroevo.benchmarks import arm_bp
+from neuroevo.rollouts import engine
 from neuroevo.study import merit_table
 from neuroevo.tasks import CartPoleTask
+from neuroevo.tasks.generalization import generalization_score, grid_values
 
 TINY = ["run.generations=3", "population.size=4", "task.max_steps=20", "task.figure_steps=5",
         "run.stop_on_success=false"]
@@ -104,6 +107,54 @@ def test_cart_trajectory_starts_at_the_tasks_initial_state():
     states = cart_trajectory(task, torch.zeros(task.n_genes), 20)
     assert states.shape == (21, 4) and states[0].tolist() == pytest.approx([0, 0, 0.05, 0])
     assert states[-1, 2] > 0.05  # no force: the pole falls on
+
+
+def recurrent_task():
+    """The non-Markov double pole with the recipe's 2-unit fully recurrent network."""
+    return CartPoleTask(poles=2, observation="positions", controller="fully_recurrent", hidden=2,
+                        bias=False, max_steps=10, dtype="float64", input_scale=[4.8, 0.52, 0.52])
+
+
+def test_memory_trajectory_records_the_memory_the_controller_meets_each_state_with():
+    task = recurrent_task()
+    genome = torch.linspace(-1.0, 1.0, task.n_genes, dtype=torch.float64)
+    states, memory, observed = memory_trajectory(task, genome, 30)
+    assert torch.equal(states, cart_trajectory(task, genome, 30)) and states.shape == (31, 6)
+    assert torch.equal(memory[0], task.network.initial_memory(1, torch.float64)[0])
+    assert torch.equal(observed, states[:, [0, 2, 4]])
+    weights = task.full_weights(genome.unsqueeze(0))
+    for t in range(30):  # the network's own step from state t and memory t gives memory t + 1
+        _, after = task.network.step(weights, memory[t].unsqueeze(0), states[t].unsqueeze(0))
+        assert torch.equal(after[0], memory[t + 1])
+    assert memory[1:].abs().min() > 0  # the memory moved off its zero start
+
+
+def test_linear_readout_recovers_a_linear_target_and_not_noise():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(400, 5))
+    linear = features @ rng.normal(size=(5, 2)) + [3.0, -1.0]
+    estimates, r2 = linear_readout(features, linear, 200)
+    assert estimates.shape == (200, 2) and estimates == pytest.approx(linear[200:], abs=1e-9)
+    assert r2 == pytest.approx([1.0, 1.0], abs=1e-9)
+    _, r2 = linear_readout(features, rng.normal(size=(400, 3)), 200)
+    assert r2.shape == (3,) and (r2 < 0.02).all()  # nothing to read: about -5 / 200
+
+
+def test_the_generalization_map_lays_the_grid_out_in_blocks_and_sums_to_the_score(monkeypatch):
+    """With a stand-in rollout that balances the states with x > 0 and theta1_dot < 0: row
+    5 i + j of the map is x's i-th and x_dot's j-th value, column 5 k + l theta1's k-th and
+    theta1_dot's l-th, and the map sums to the score."""
+    monkeypatch.setattr(engine, "balance_steps_fast",
+                        lambda plant, network, weights, states, n_steps:
+                        torch.where((states[:, 0] > 0) & (states[:, 3] < 0), n_steps, n_steps - 1))
+    task, genome = recurrent_task(), torch.zeros(10, dtype=torch.float64)
+    grid = generalization_map(task, genome)
+    x, _, _, theta1_dot = grid_values()
+    expected = [[x[row // 5] > 0 and theta1_dot[column % 5] < 0 for column in range(25)] for row in range(25)]
+    assert grid.shape == (25, 25) and (grid == np.array(expected)).all()
+    assert grid.sum() == generalization_score(task, genome) == 2 * 5 * 5 * 2
+    ax = draw_generalization_map(Figure().subplots(), grid)
+    assert (ax.images[0].get_array() == grid).all() and len(ax.get_xticks()) == len(ax.get_yticks()) == 5
 
 
 def test_arm_bp_folder_is_where_the_benchmark_writes_its_runs(tmp_path):

@@ -18,6 +18,7 @@ from neuroevo.recipe import RECIPES, load_recipe  # noqa: F401 - RECIPES: the no
 from neuroevo.rollouts.eager import simulate
 from neuroevo.run import resolve
 from neuroevo.study import run_study
+from neuroevo.tasks.generalization import GRID_FRACTIONS, generalization_passes, grid_values
 
 BUDGET_ENV = "NEUROEVO_NOTEBOOK_BUDGET"
 BUDGETS = ("full", "small")
@@ -185,6 +186,63 @@ def cart_trajectory(task, genome, n_steps):
     the task's initial state, without the failure test (as the task's figures)."""
     with torch.no_grad():
         return simulate(task.plant, task.policy(genome.unsqueeze(0)), task.initial_state(1), n_steps)[:, 0]
+
+
+def memory_trajectory(task, genome, n_steps):
+    """A cart-pole task's recurrent controller ``genome`` run ``n_steps`` steps from the task's
+    initial state, without the failure test (the trajectory of `cart_trajectory`): the states
+    ``(n_steps + 1, n_state)``, the memory ``(n_steps + 1, n_memory)``, row t the memory the
+    controller holds when it meets state t (row 0 ``initial_memory``, the last row the memory
+    after the last step), and the observed entries of each state ``(n_steps + 1, n_inputs)``
+    (``task.inputs``, before the ``input_scale`` the network divides them by)."""
+    policy, memory = task.policy(genome.unsqueeze(0)), []
+
+    def recording(state):
+        memory.append(policy.memory[0])
+        return policy(state)
+    with torch.no_grad():
+        states = simulate(task.plant, recording, task.initial_state(1), n_steps)[:, 0]
+    memory.append(policy.memory[0])
+    return states, torch.stack(memory), states[:, list(task.inputs)]
+
+
+def linear_readout(features, targets, split):
+    """The least-squares linear map from ``features`` ``(n, f)`` plus a constant to each column
+    of ``targets`` ``(n, k)``, fitted on rows ``[:split]`` and applied to the held-out rows
+    ``[split:]``. Returns the held-out estimates ``(n - split, k)`` and each column's held-out
+    R^2 = 1 - (sum of squared errors) / (sum of squared deviations from its held-out mean)."""
+    features, targets = np.asarray(features, dtype=float), np.asarray(targets, dtype=float)
+    design = np.hstack((features, np.ones((len(features), 1))))
+    coefficients = np.linalg.lstsq(design[:split], targets[:split], rcond=None)[0]
+    estimates, held_out = design[split:] @ coefficients, targets[split:]
+    residual = ((held_out - estimates) ** 2).sum(0)
+    return estimates, 1 - residual / ((held_out - held_out.mean(0)) ** 2).sum(0)
+
+
+def generalization_map(task, genome):
+    """`generalization_passes` of ``genome`` as a ``(25, 25)`` bool array: row 5 i + j the
+    i-th x and j-th x_dot of the grid, column 5 k + l its k-th theta1 and l-th theta1_dot
+    (the grid's order, x slowest)."""
+    n = len(GRID_FRACTIONS)
+    return generalization_passes(task, genome).cpu().numpy().reshape(n * n, n * n)
+
+
+def draw_generalization_map(ax, grid):
+    """The ``(25, 25)`` map of `generalization_map` as an image, a balanced state light: each
+    5 x 5 block one (x, theta1) pair, labeled by those values, x_dot and theta1_dot rising
+    inside it (down and to the right)."""
+    n, values = len(GRID_FRACTIONS), grid_values()
+    ax.imshow(grid, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+    centres = np.arange(n) * n + (n - 1) / 2
+    ax.set_yticks(centres, [f"{x:+.2f}" for x in values[0]])
+    ax.set_xticks(centres, [f"{math.degrees(theta):+.2f}" for theta in values[2]])
+    for edge in np.arange(1, n) * n - 0.5:
+        ax.axhline(edge, color="C3", lw=0.8)
+        ax.axvline(edge, color="C3", lw=0.8)
+    ax.set_ylabel(f"x (m); in each block x_dot from {values[1][0]:+.3f} to {values[1][-1]:+.3f} m/s")
+    ax.set_xlabel(f"theta1 (deg); in each block theta1_dot from {math.degrees(values[3][0]):+.2f} "
+                  f"to {math.degrees(values[3][-1]):+.2f} deg/s")
+    return ax
 
 
 def pole_half_lengths(plant):
