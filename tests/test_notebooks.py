@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow  # a kernel and a small study per notebook
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 NAMES = ["00_quickstart", "01_system_identification", "02_cart_pole", "03_robot_arm_mga_vs_bp",
-         "04_what_mga_changes", "05_gymnasium"]
+         "04_what_mga_changes", "05_gymnasium", "06_memory"]
 # A last cell appended to each notebook prints these values of its namespace as JSON.
 PROBES = {
     "00_quickstart": "{'first': history[0].best, 'last': history[-1].best, 'runs': str(LOG_DIR.parent)}",
@@ -34,6 +34,11 @@ PROBES = {
     "05_gymnasium": (
         "{'runs': str(RUNS), 'by_hand': len(returns), 'seeds': [r['summary']['seed'] for r in runs],"
         " 'replayed': played['mean_return'], 'reported': runs[0]['summary']['test_return']}"),
+    "06_memory": (
+        "{'runs': str(RUNS), 'seeds': [r['summary']['seed'] for r in runs],"
+        " 'shapes': [list(a.shape) for a in (states, memory, observed, *estimates.values())],"
+        " 'r2': [len(r2_memory), len(r2_inputs)], 'grid': list(grid.shape), 'balanced': int(grid.sum()),"
+        " 'score': score}"),
 }
 
 
@@ -57,7 +62,7 @@ def images(cells):
                for output in cell.outputs)
 
 
-def test_the_notebooks_are_the_numbered_six():
+def test_the_notebooks_are_the_numbered_seven():
     assert sorted(path.stem for path in NOTEBOOKS.glob("*.ipynb")) == NAMES
 
 
@@ -112,3 +117,16 @@ def test_gymnasium_notebook_evolves_by_hand_and_from_the_recipe_and_replays(monk
     assert probe["by_hand"] == 3 and probe["seeds"] == [0, 1]
     assert probe["replayed"] == probe["reported"]
     assert images(cells) >= 3
+
+
+def test_memory_notebook_reads_the_memory_and_maps_the_625_states(monkeypatch):
+    """At the small budget the champion is barely trained, so only the structure is asserted:
+    a 1,000-action trajectory with the 2 units' memory and 3 observed inputs, held-out estimates
+    of the 3 velocities for the second half from both readouts, and the map of the 625 states,
+    whose count is the generalization score."""
+    cells, probe = execute("06_memory", monkeypatch)
+    assert probe["seeds"] == [0]
+    assert probe["shapes"] == [[1001, 6], [1001, 2], [1001, 3], [501, 3], [501, 3]]
+    assert probe["r2"] == [3, 3] and probe["grid"] == [25, 25]
+    assert probe["balanced"] == probe["score"]
+    assert images(cells) >= 2
