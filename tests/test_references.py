@@ -185,3 +185,11 @@ def test_the_tuned_recipe_is_reported_on_seeds_it_was_not_tuned_on():
     optimizer = tomllib.loads(tuned)["optimizer"]
     for key, (lo, hi) in references.RECOMMENDED.items():  # the paper's recommended ranges
         assert lo <= optimizer[key] <= hi
+
+
+def test_the_tuning_ranking_takes_the_best_balance_or_the_success_rate_then_the_evaluations():
+    results = {"a": {"best_balance": [0, 100_000, 0], "success_rate": 0.95, "evaluations": [0, 171, 0]},
+               "b": {"best_balance": [0, 100_000, 0], "success_rate": 1.0, "evaluations": [0, 207, 0]},
+               "c": {"best_balance": [0, 5_000, 0], "success_rate": 0.4, "evaluations": [0, 90, 0]}}
+    assert references.ranking(results) == ["a", "b", "c"]
+    assert references.ranking(results, "success rate") == ["b", "a", "c"]

@@ -57,15 +57,18 @@ TUNINGS = {
                "generations": None, "candidates": {
                    f"population {size}": [f"population.size={size}", f"run.generations={15_000 // size}"]
                    for size in (20, 50, 100)}},
-    # the evolution strategies' one setting, the initial step size
+    # the evolution strategies' one setting, the initial step size; for CMA-ES also the
+    # network with its bias node (7 weights, the same default lambda of 9)
     **{name: {"recipe": f"double_pole_standard_{name}.toml", "seeds": tuple(range(100, 120)),
-              "generations": None, "candidates": {f"sigma0 {sigma}": [f"optimizer.sigma0={sigma}"]
-                                                  for sigma in (0.5, 1.0, 2.0)}}
+              "generations": None, "candidates": {
+                  **{f"sigma0 {sigma}": [f"optimizer.sigma0={sigma}"] for sigma in (0.5, 1.0, 2.0)},
+                  **({"sigma0 1.0, with bias": ["task.bias=true"]} if name == "cmaes" else {})}}
        for name in ("cmaes", "snes")},
     # the non-Markov task with memory: the fully recurrent network's size and CMA-ES's sigma0,
-    # at a budget of 3,000 evaluations (10 tuning seeds: a run that fails costs minutes)
+    # at a budget of 3,000 evaluations (10 tuning seeds: a run that fails costs minutes); its
+    # best fitness is the damping fitness, not a balance, so the success rate ranks first
     "nonmarkov": {"recipe": "double_pole_nonmarkov_recurrent_cmaes.toml", "seeds": tuple(range(100, 110)),
-                  "generations": 300, "candidates": {
+                  "generations": 300, "rank_by": "success rate", "candidates": {
                       "2 units, sigma0 1": [],
                       "2 units, sigma0 0.5": ["optimizer.sigma0=0.5"],
                       "2 units, sigma0 2": ["optimizer.sigma0=2.0"],
@@ -251,12 +254,18 @@ def slug(name):
     return name.replace(" ", "_").replace(",", "")
 
 
+def ranking(results, by="best balance"):
+    """The candidates' names, best first: by the highest median best balance (100,000 when
+    solved), or by the highest success rate; then by the lowest median evaluations."""
+    first = (lambda r: -r["best_balance"][1]) if by == "best balance" else (lambda r: -r["success_rate"])
+    return sorted(results, key=lambda name: (first(results[name]), results[name]["evaluations"][1]))
+
+
 def tune(out, name, tiny):
     """Each candidate of ``TUNINGS[name]`` over its tuning seeds; returns and writes
     ``OUT/tuning/<name>.json``: per candidate the success rate, the quartiles of the
-    evaluations (an unsolved run counts its whole budget) and of the best balance reached.
-    The ranking: the highest median best balance (100,000 when solved), then the lowest
-    median evaluations."""
+    evaluations (an unsolved run counts its whole budget) and of the best fitness reached
+    (``best_balance``: for the steps fitness, the balance), and the `ranking`."""
     tuning, results = TUNINGS[name], {}
     budget = [] if tuning["generations"] is None else [f"run.generations={tuning['generations']}"]
     for candidate, overrides in tuning["candidates"].items():
@@ -270,7 +279,9 @@ def tune(out, name, tiny):
                               "evaluations": quartiles(sorted(r["evaluations"] for r in runs)),
                               "best_balance": quartiles(sorted(r["best_fitness"] for r in runs))}
         print(candidate, results[candidate], flush=True)
-    (out / "tuning" / f"{slug(name)}.json").write_text(json.dumps(results, indent=2) + "\n")
+    order = ranking(results, tuning.get("rank_by", "best balance"))
+    print("ranking:", ", ".join(order), flush=True)
+    (out / "tuning" / f"{slug(name)}.json").write_text(json.dumps({**results, "ranking": order}, indent=2) + "\n")
     return results
 
 
