@@ -22,6 +22,10 @@ The seeds run one after another, not evaluated together in one batch: the fused 
 compiles a kernel for each new batch size, and a batch of seeds shrinks as they solve, while
 one population of 100 keeps one size. (On the shared 2-core machine the first 100-generation
 run of the standard double pole took 183 s, its compile included; the next four 4 to 10 s.)
+``--together`` evaluates a row's (or a tuning candidate's) seeds in one batch instead
+(`neuroevo.study.run_together`; every run ends as it would alone): worth it where the fitness
+runs eagerly, as the damping fitness does, whose cost a step hardly grows with the batch. Its
+run times are then those of the shared batch.
 """
 import argparse
 import json
@@ -186,8 +190,8 @@ def quartiles(values):
     return [q25, statistics.median(values), q75]
 
 
-def study_row(row, recipe, seeds, folder, overrides):
-    run_study(recipe, seeds, folder, overrides, progress=False, together=False)
+def study_row(row, recipe, seeds, folder, overrides, together=False):
+    run_study(recipe, seeds, folder, overrides, progress=False, together=together)
     study = json.loads((folder / "study.json").read_text())
     setup = resolve(load_recipe(recipe, overrides))
     runs = study["runs"]
@@ -261,7 +265,7 @@ def ranking(results, by="best balance"):
     return sorted(results, key=lambda name: (first(results[name]), results[name]["evaluations"][1]))
 
 
-def tune(out, name, tiny):
+def tune(out, name, tiny, together=False):
     """Each candidate of ``TUNINGS[name]`` over its tuning seeds; returns and writes
     ``OUT/tuning/<name>.json``: per candidate the success rate, the quartiles of the
     evaluations (an unsolved run counts its whole budget) and of the best fitness reached
@@ -272,7 +276,7 @@ def tune(out, name, tiny):
         folder = out / "tuning" / slug(name) / slug(candidate)
         overrides = [*budget, *overrides, *(TINY if tiny else [])]
         run_study(RECIPES / tuning["recipe"], list(tuning["seeds"]), folder, overrides,
-                  progress=False, together=False)
+                  progress=False, together=together)
         runs = json.loads((folder / "study.json").read_text())["runs"]
         results[candidate] = {"overrides": overrides, "success_rate": sum(r["success_generation"] is not None
                                                                           for r in runs) / len(runs),
@@ -293,6 +297,8 @@ def build_parser():
     parser.add_argument("--tiny", action="store_true", help="a smoke-test budget (2 generations of 8)")
     parser.add_argument("--only", metavar="TEXT", default="",
                         help="run only the rows whose task, optimizer or network contains TEXT")
+    parser.add_argument("--together", action="store_true",
+                        help="evaluate the seeds of a row or candidate in one batch")
     parser.add_argument("--tune", choices=tuple(TUNINGS),
                         help="instead, run one tuning's candidates on its tuning seeds (TUNINGS)")
     return parser
@@ -302,7 +308,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     seeds, out = parse_seeds(args.seeds), Path(args.out)
     if args.tune:
-        tune(out, args.tune, args.tiny)
+        tune(out, args.tune, args.tiny, args.together)
         return 0
     tuned_on = set(seeds) & {seed for tuning in TUNINGS.values() for seed in tuning["seeds"]}
     if tuned_on:
@@ -314,7 +320,7 @@ def main(argv=None):
         name = f"{Path(row['task_recipe']).stem}-{slug(row['optimizer'])}"
         recipe = variant(row["task_recipe"], row["optimizer_recipe"], row["generations"],
                          out / "recipes" / f"{name}.toml")
-        rows.append(study_row(row, recipe, seeds, out / name, TINY if args.tiny else []))
+        rows.append(study_row(row, recipe, seeds, out / name, TINY if args.tiny else [], args.together))
         print(format_table(rows[-1:]).splitlines()[2], flush=True)
     (out / "table.json").write_text(json.dumps({"rows": rows, "published": PUBLISHED}, indent=2) + "\n")
     (out / "table.md").write_text(format_table(rows))
