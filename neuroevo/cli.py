@@ -12,6 +12,7 @@ status 3 (its folder written, ``"diverged": true`` in summary.json).
 """
 import argparse
 import json
+import os
 import sys
 import tempfile
 import traceback
@@ -19,6 +20,7 @@ from pathlib import Path
 
 from neuroevo import distributed
 from neuroevo.recipe import InputError
+from neuroevo.rollouts import engine
 from neuroevo.run import Run
 from neuroevo.study import format_table, parse_seed, parse_seeds, run_study
 
@@ -137,8 +139,17 @@ def main(argv=None):
         check_arguments(args)
     except InputError as error:
         return refuse(error)
-    with distributed.launched():  # under torchrun: the process group, for the whole command
-        return _main(args)
+    # a compile failure's full text goes to the run's (or study's) folder, unless asked elsewhere
+    asked = os.environ.get(engine.COMPILE_LOG_ENV)
+    os.environ[engine.COMPILE_LOG_ENV] = asked or str(Path(args.resume or args.out) / "compile.log")
+    try:
+        with distributed.launched():  # under torchrun: the process group, for the whole command
+            return _main(args)
+    finally:  # as it was, for a caller that runs more than one command in its process
+        if asked is None:
+            del os.environ[engine.COMPILE_LOG_ENV]
+        else:
+            os.environ[engine.COMPILE_LOG_ENV] = asked
 
 
 def _main(args):

@@ -9,11 +9,14 @@ these tests ask for the compiler with `compile=True`.
 """
 import json
 import math
+import os
 import warnings
 
 import pytest
 import torch
 
+from neuroevo import cli
+from neuroevo.recipe import RECIPES
 from neuroevo.rollouts import engine
 from neuroevo.benchmarks import rollouts
 from neuroevo.controllers import BatchedMLP, inlined_exp
@@ -381,3 +384,24 @@ def test_the_two_link_arms_compiled_and_eager_errors_differ_as_much_as_one_ulp_m
         assert difference < largest and difference < 3 * one_ulp
         if dtype == "float32":
             assert difference > 1e-3 and one_ulp > 1e-3  # ill-conditioned: far above epsilon
+
+
+def test_a_runs_compile_failure_goes_to_its_folders_compile_log(monkeypatch, tmp_path):
+    """`neuroevo run` points the compile log at its run folder (and leaves the environment as
+    it was); the run falls back to eager and finishes."""
+    def broken(*args, **kwargs):
+        def fail(*a, **k):
+            raise RuntimeError("no C++ compiler\ncompiler output line")
+        return fail
+
+    monkeypatch.setenv(engine.COMPILE_ENV, "1")
+    monkeypatch.delenv(engine.COMPILE_LOG_ENV, raising=False)
+    monkeypatch.setattr(engine, "_KERNELS", {})
+    monkeypatch.setattr(torch, "compile", broken)
+    out = tmp_path / "run"
+    with pytest.warns(RuntimeWarning, match="no C.. compiler"):
+        assert cli.main(["run", str(RECIPES / "single_pole.toml"), "--out", str(out), "--quiet",
+                         "--set", "run.generations=1", "--set", "population.size=4",
+                         "--set", "task.max_steps=50", "--set", "run.figures=false"]) == 0
+    assert "compiler output line" in (out / "compile.log").read_text()
+    assert (out / "summary.json").exists() and engine.COMPILE_LOG_ENV not in os.environ

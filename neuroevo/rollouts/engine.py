@@ -97,8 +97,9 @@ def compile_enabled() -> bool:
 
 
 def compile_log_path() -> Path:
-    """The file a compile failure is written to: $NEUROEVO_COMPILE_LOG, else
-    neuroevo-compile.log in the temporary directory."""
+    """The file a compile failure is written to: $NEUROEVO_COMPILE_LOG (`neuroevo run` sets it
+    to its run or study folder's compile.log), else neuroevo-compile.log in the temporary
+    directory."""
     return Path(os.environ.get(COMPILE_LOG_ENV) or Path(tempfile.gettempdir()) / "neuroevo-compile.log")
 
 
@@ -302,6 +303,7 @@ def _run_compiled(key, run, stats):
         return run()
     except Exception as error:  # noqa: BLE001 - a compiler failure, of whatever kind
         log = compile_log_path()
+        log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "a", encoding="utf-8") as out:
             out.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} kernel {key}\n")
             out.write("".join(traceback.format_exception(error)))
