@@ -140,7 +140,8 @@ def test_the_table_command_runs_on_a_tiny_budget(tmp_path, monkeypatch):
         assert (row["passed_only_the_literature_test"] is not None) == robust
     assert scored == [(61,)] * 4 + [(6,)]  # one solution a run: the single pole's 61 weights, the linear 6
     assert "Heidrich-Meisner" in (out / "table.md").read_text()
-    only = references.main(["--seeds", "0", "--out", str(tmp_path / "only"), "--tiny", "--only", "linear"])
+    only = references.main(["--seeds", "0", "--out", str(tmp_path / "only"), "--tiny", "--only", "Markov",
+                            "--only", "native"])
     assert only == 0 and len(json.loads((tmp_path / "only" / "table.json").read_text())["rows"]) == 1
 
 

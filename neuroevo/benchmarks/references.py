@@ -295,8 +295,9 @@ def build_parser():
     parser.add_argument("--seeds", default=seed_text(REPORT_SEEDS), help="seeds, like 0-19")
     parser.add_argument("--out", default="runs/references", help="output folder")
     parser.add_argument("--tiny", action="store_true", help="a smoke-test budget (2 generations of 8)")
-    parser.add_argument("--only", metavar="TEXT", default="",
-                        help="run only the rows whose task, optimizer or network contains TEXT")
+    parser.add_argument("--only", metavar="TEXT", action="append", default=[],
+                        help="run only the rows whose task, optimizer or network contains TEXT "
+                             "(repeated: every TEXT)")
     parser.add_argument("--together", action="store_true",
                         help="evaluate the seeds of a row or candidate in one batch")
     parser.add_argument("--tune", choices=tuple(TUNINGS),
@@ -315,7 +316,7 @@ def main(argv=None):
         print(f"warning: seeds {sorted(tuned_on)} are tuning seeds", file=sys.stderr)
     rows = []
     for row in rows_to_run():
-        if not any(args.only in row[key] for key in ("task", "optimizer", "network")):
+        if not all(any(text in row[key] for key in ("task", "optimizer", "network")) for text in args.only):
             continue
         name = f"{Path(row['task_recipe']).stem}-{slug(row['optimizer'])}"
         recipe = variant(row["task_recipe"], row["optimizer_recipe"], row["generations"],
