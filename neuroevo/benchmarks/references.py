@@ -81,7 +81,8 @@ TUNINGS = {
 TUNING_SEEDS = TUNINGS["paper network"]["seeds"]  # recipes/double_pole_tuned.toml's
 
 MARKOV, NON_MARKOV = "standard double pole, Markov", "standard double pole, non-Markov"
-PAPER, LINEAR, RECURRENT = "paper (10 hidden)", "linear, no bias", "fully recurrent, 2 units, no bias"
+PAPER, LINEAR = "paper (10 hidden)", "linear, no bias"
+RECURRENT_2, RECURRENT_3 = "fully recurrent, 2 units, no bias", "fully recurrent, 3 units, no bias"
 TASKS = {  # task: (recipe, generations of the full budget, of 100 controllers each)
     "single pole (paper)": ("single_pole.toml", 100),
     "double pole (paper)": ("double_pole.toml", 150),
@@ -99,9 +100,9 @@ BENCHMARK = [  # (task, optimizer, network, recipe): whole recipes, their own po
     (MARKOV, "MGA", LINEAR, "double_pole_standard_linear.toml"),
     (MARKOV, "CMA-ES (native)", LINEAR, "double_pole_standard_cmaes.toml"),
     (MARKOV, "SNES", LINEAR, "double_pole_standard_snes.toml"),
-    (NON_MARKOV, "MGA", RECURRENT, "double_pole_nonmarkov_recurrent_mga.toml"),
-    (NON_MARKOV, "CMA-ES (native)", RECURRENT, "double_pole_nonmarkov_recurrent_cmaes.toml"),
-    (NON_MARKOV, "SNES", RECURRENT, "double_pole_nonmarkov_recurrent_snes.toml"),
+    (NON_MARKOV, "MGA", RECURRENT_2, "double_pole_nonmarkov_recurrent_mga.toml"),
+    (NON_MARKOV, "CMA-ES (native)", RECURRENT_3, "double_pole_nonmarkov_recurrent_cmaes.toml"),
+    (NON_MARKOV, "SNES", RECURRENT_3, "double_pole_nonmarkov_recurrent_snes.toml"),
 ]
 PUBLISHED = [  # (task, method, network, evaluations to solve, source)
     (MARKOV, "SANE", "", "12,600", "Stanley and Miikkulainen 2002, Table 1"),
