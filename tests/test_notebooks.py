@@ -126,7 +126,7 @@ def test_memory_notebook_reads_the_memory_and_maps_the_625_states(monkeypatch):
     whose count is the generalization score."""
     cells, probe = execute("06_memory", monkeypatch)
     assert probe["seeds"] == [0]
-    assert probe["shapes"] == [[1001, 6], [1001, 2], [1001, 3], [501, 3], [501, 3]]
+    assert probe["shapes"] == [[1001, 6], [1001, 3], [1001, 3], [501, 3], [501, 3]]  # 3 units of memory
     assert probe["r2"] == [3, 3] and probe["grid"] == [25, 25]
     assert probe["balanced"] == probe["score"]
     assert images(cells) >= 2
