@@ -8,6 +8,7 @@ import warnings
 
 import cma
 import numpy as np
+import pytest
 import torch
 
 from neuroevo import CMAESOptimizer, SNESOptimizer
@@ -127,3 +128,22 @@ def test_snes_descends_the_sphere():
     for _ in range(80):
         optimizer.step(-(population**2).sum(1))
     assert float((population**2).sum(1).min()) < 1e-2 * first and float(optimizer.sigma.max()) < 0.1
+
+
+def test_cmaes_keeps_the_condition_number_of_c_bounded():
+    """A direction whose variance has collapsed (C = diag(1, 1e-30)) is lifted to C's largest
+    eigenvalue / MAX_CONDITION, so C^-1/2 and with it sigma stay finite; a well-conditioned C
+    is left as the update makes it."""
+    from neuroevo.optim.cmaes import MAX_CONDITION, cmaes_update, strategy_constants
+    constants = strategy_constants(2, 8)
+    ranked = torch.tensor([[0.3, -1e-14], [0.1, 2e-14], [-0.2, 0.0], [0.05, 1e-14]], dtype=torch.float64)
+    for small, lifted in ((1e-30, True), (1e-3, False)):
+        C = torch.diag(torch.tensor([1.0, small], dtype=torch.float64))
+        state = {"mean": torch.zeros(2, dtype=torch.float64), "sigma": 1.0, "C": C,
+                 "p_sigma": torch.zeros(2, dtype=torch.float64), "p_c": torch.zeros(2, dtype=torch.float64),
+                 "B": torch.eye(2, dtype=torch.float64), "D": C.diagonal().sqrt()}
+        new = cmaes_update(state, ranked, constants, 0)
+        condition = float(new["D"].max() ** 2 / new["D"].min() ** 2)
+        assert (condition == pytest.approx(MAX_CONDITION, rel=1e-6)) is lifted
+        assert condition <= MAX_CONDITION * (1 + 1e-9) and math.isfinite(new["sigma"])
+        torch.testing.assert_close(new["B"] @ torch.diag(new["D"] ** 2) @ new["B"].T, new["C"])

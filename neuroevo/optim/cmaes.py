@@ -15,6 +15,9 @@ from neuroevo.genomes import check_bounds
 from neuroevo.optim.base import SamplingOptimizer, check_positive
 
 
+MAX_CONDITION = 1e14  # the largest condition number of C (pycma's default bound)
+
+
 def default_population_size(n_genes):
     """lambda = 4 + floor(3 ln n), eq. (48)."""
     return 4 + int(3 * math.log(n_genes))
@@ -67,7 +70,14 @@ def cmaes_update(state, ranked_y, constants, generation):
         c["c_1"] * torch.outer(p_c, p_c) + c["c_mu"] * rank_mu  # eq. (47), sum of weights 1
     C = (C + C.T) / 2  # symmetric to the last bit, so that eigh sees a symmetric matrix
     eigenvalues, B = torch.linalg.eigh(C)
-    D = eigenvalues.clamp(min=1e-300).sqrt()
+    # C's condition number kept at most MAX_CONDITION, as pycma does: a direction whose
+    # variance has collapsed makes C^-1/2 (eq. 43), so ||p_sigma|| and sigma, grow without
+    # bound (measured: sigma overflowed to inf after 1,524 generations of a stalled run)
+    lift = float(eigenvalues.max()) / MAX_CONDITION - float(eigenvalues.min())
+    if lift > 0:
+        C = C + lift * torch.eye(n, dtype=C.dtype, device=C.device)
+        eigenvalues = eigenvalues + lift
+    D = eigenvalues.sqrt()
     return {"mean": mean, "sigma": sigma, "C": C, "p_sigma": p_sigma, "p_c": p_c, "B": B, "D": D}
 
 
