@@ -11,8 +11,8 @@ The compiled rollouts (`neuroevo.rollouts.engine`) call a controller through two
 `kernel_forward(weights, x)` (the outputs for inputs ``x`` of shape ``(P, n_inputs)``);
 `BatchedMLP` writes them as explicit sums, which compile into the plant's loop. A controller
 without them is called as ``controller(genomes, x)`` inside the compiled loop. The plain
-functions `check_sizes`, `layer`, `kernel_matrix` and `kernel_unit` are the pieces that the
-recurrent controllers (`neuroevo.recurrent`) share with `BatchedMLP`.
+functions `check_sizes`, `check_inputs`, `layer`, `kernel_matrix` and `kernel_unit` are the
+pieces that the recurrent controllers (`neuroevo.recurrent`) share with `BatchedMLP`.
 """
 import torch
 from torch import Tensor
@@ -57,6 +57,13 @@ def check_sizes(output_scale, **sizes):
             raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
     if not output_scale > 0:
         raise ValueError(f"output_scale must be positive, got {output_scale!r}")
+
+
+def check_inputs(x, P, n_inputs):
+    """Raise ``ValueError`` unless ``x`` is ``(P, n_inputs)`` or ``(P, B, n_inputs)``."""
+    if x.shape[0] != P or x.shape[-1] != n_inputs or x.ndim not in (2, 3):
+        raise ValueError(f"inputs must have shape (P, n_inputs) or (P, B, n_inputs) with P = {P}"
+                         f" and n_inputs = {n_inputs}, got {tuple(x.shape)}")
 
 
 def layer(x, weights, bias):
@@ -133,10 +140,7 @@ class BatchedMLP:
         Returns ``(P, n_outputs)`` or ``(P, B, n_outputs)``: individual ``i`` sees ``x[i]``.
         """
         hidden_w, output_w = self.unflatten(genome)
-        if x.shape[0] != genome.shape[0] or x.shape[-1] != self.n_inputs or x.ndim not in (2, 3):
-            raise ValueError(
-                f"inputs must have shape (P, n_inputs) or (P, B, n_inputs) with P = {genome.shape[0]}"
-                f" and n_inputs = {self.n_inputs}, got {tuple(x.shape)}")
+        check_inputs(x, genome.shape[0], self.n_inputs)
         x3 = x.unsqueeze(1) if x.ndim == 2 else x
         h = x3 if self.n_hidden == 0 else bipolar_sigmoid(layer(x3, hidden_w, self.bias))
         y = self.output_scale * bipolar_sigmoid(layer(h, output_w, self.bias))

@@ -37,8 +37,8 @@ one individual as a ``torch.nn`` module.
 import torch
 from torch import Tensor, nn
 
-from neuroevo.controllers import BatchedMLP, bipolar_sigmoid, check_sizes, kernel_matrix, \
-    kernel_unit, layer
+from neuroevo.controllers import BatchedMLP, bipolar_sigmoid, check_inputs, check_sizes, \
+    kernel_matrix, kernel_unit, layer
 from neuroevo.recipe import SettingError
 
 
@@ -82,11 +82,7 @@ class _Recurrent:
         memory ``(P, n_memory)``, or ``(P, B, n_inputs)`` and ``(P, B, n_memory)`` (B sequences
         an individual). Returns ``(y, memory)``, y ``(P, n_outputs)`` or ``(P, B, n_outputs)``."""
         w_in, w_rec, readout = self.unflatten(genomes)
-        P = genomes.shape[0]
-        if x.shape[0] != P or x.shape[-1] != self.n_inputs or x.ndim not in (2, 3):
-            raise ValueError(
-                f"inputs must have shape (P, n_inputs) or (P, B, n_inputs) with P = {P} and "
-                f"n_inputs = {self.n_inputs}, got {tuple(x.shape)}")
+        check_inputs(x, genomes.shape[0], self.n_inputs)
         if memory.shape != x.shape[:-1] + (self.n_memory,):
             raise ValueError(f"memory must have shape {tuple(x.shape[:-1]) + (self.n_memory,)} "
                              f"for inputs of shape {tuple(x.shape)}, got {tuple(memory.shape)}")
