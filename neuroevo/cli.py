@@ -11,6 +11,7 @@ with one line on stderr and exit status 2; a run in which every controller diver
 status 3 (its folder written, ``"diverged": true`` in summary.json).
 """
 import argparse
+import functools
 import json
 import os
 import sys
@@ -45,6 +46,7 @@ def _seed(text):
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
+@functools.cache  # parsing leaves the parser as it was; building it costs a millisecond a call
 def build_parser():
     parser = Parser(prog="neuroevo", description="Gradient-free neuroevolution (MGA).")
     commands = parser.add_subparsers(dest="command", required=True)

@@ -25,13 +25,14 @@ import re
 import time
 from pathlib import Path
 
+import matplotlib.image
 import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from neuroevo import checkpoint as checkpoints
 from neuroevo import distributed
-from neuroevo.analysis.plots import fitness_curve
+from neuroevo.analysis.plots import fitness_curve, pixels
 from neuroevo.genomes import binary_population, check_bounds, population_diversity, real_population
 from neuroevo.optim import OPTIMIZERS
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
@@ -355,8 +356,9 @@ class Run:
         figures = {"fitness": fitness_curve(self.history), **self.setup.task.figures(genome, self.history)}
         (self.folder / "figures").mkdir(exist_ok=True)
         for name, figure in figures.items():
-            figure.savefig(self.folder / "figures" / f"{name}.png", dpi=100)
-            writer.add_figure(f"figures/{name}", figure, len(self.history))
+            image = pixels(figure)
+            matplotlib.image.imsave(self.folder / "figures" / f"{name}.png", image)
+            writer.add_image(f"figures/{name}", image[..., :3], len(self.history), dataformats="HWC")
 
     def finish(self, writer):
         task, genome = self.setup.task, self.best["genome"]

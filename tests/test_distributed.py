@@ -1,6 +1,8 @@
-"""torchrun with 2 gloo processes on localhost: a sharded run, a sharded resume after one rank
-failed, and a seed study spread over the ranks, each ending exactly as in one process; and, in
-this process, the slices, the population fingerprint and the refusals."""
+"""torchrun with 2 gloo processes on localhost: a sharded run (of a recurrent controller), a
+sharded resume after one rank failed (ASAGA on system identification), and a seed study spread
+over the ranks (the MLP on the single pole), each ending exactly as in one process; and, in this
+process, the slices, the population fingerprint and the refusals. Each launch starts three
+processes, so the launches are few and every test's run is small, with no figures drawn."""
 import json
 import os
 import subprocess
@@ -19,9 +21,10 @@ pytestmark = pytest.mark.slow  # torchrun launches
 RECIPES = Path(__file__).parent.parent / "recipes"
 FAULT = Path(__file__).parent / "distributed_fault.py"
 SINGLE_POLE = [str(RECIPES / "single_pole.toml"), "--quiet", *sum((["--set", s] for s in (
-    "task.max_steps=2000", "task.figure_steps=20", "population.size=21", "run.generations=5")), [])]
+    "task.max_steps=2000", "task.figure_steps=20", "population.size=21", "run.generations=5",
+    "run.figures=false")), [])]
 ASAGA = [str(RECIPES / "sysid_asaga.toml"), "--quiet", *sum((["--set", s] for s in (
-    "population.size=21", "run.checkpoint_every=1")), [])]
+    "population.size=21", "run.checkpoint_every=1", "run.figures=false")), [])]
 RECURRENT = [str(RECIPES / "double_pole_nonmarkov_recurrent_mga.toml"), "--quiet", *sum((
     ["--set", s] for s in ("task.max_steps=2000", "task.eval_steps=200", "population.size=13",
                            "run.generations=3", "run.figures=false")), [])]
@@ -72,27 +75,22 @@ def test_an_optimizer_that_needs_the_gradient_is_refused_under_sharding():
 
 @pytest.fixture(scope="module")
 def one_process_study(tmp_path_factory):
-    """Seeds 0-2 of SINGLE_POLE in this process: each ends exactly as that seed run alone
-    (tests/test_study.py), so seed 0 is also the reference of a single run."""
+    """Seeds 0-2 of SINGLE_POLE in this process (each ends exactly as that seed run alone:
+    tests/test_study.py)."""
     folder = tmp_path_factory.mktemp("one_process_study")
     assert cli.main(["run", *SINGLE_POLE, "--seeds", "0-2", "--out", str(folder)]) == 0
     return folder
 
 
-def test_two_processes_end_exactly_as_one(one_process_study, tmp_path, same_end):
-    done = torchrun("-m", "neuroevo", "run", *SINGLE_POLE, "--out", tmp_path / "two")
-    assert done.returncode == 0, done.stderr
-    same_end(tmp_path / "two", one_process_study / "seed-0")
-    assert json.loads(done.stdout[done.stdout.index("{"):done.stdout.index("}") + 1])["generations"] == 5
-    assert done.stdout.count("run folder:") == 1  # rank 0 alone reports
-
-
-def test_two_processes_end_exactly_as_one_with_a_recurrent_controller(tmp_path, same_end):
-    """Each rank's rows start from their own zero memory (neuroevo.recurrent)."""
+def test_two_processes_end_exactly_as_one(tmp_path, same_end):
+    """The population's rows sharded over the ranks; with a recurrent controller each rank's
+    rows start from their own zero memory (neuroevo.recurrent)."""
     assert cli.main(["run", *RECURRENT, "--out", str(tmp_path / "one")]) == 0
     done = torchrun("-m", "neuroevo", "run", *RECURRENT, "--out", tmp_path / "two")
     assert done.returncode == 0, done.stderr
     same_end(tmp_path / "two", tmp_path / "one")
+    assert json.loads(done.stdout[done.stdout.index("{"):done.stdout.index("}") + 1])["generations"] == 3
+    assert done.stdout.count("run folder:") == 1  # rank 0 alone reports
 
 
 def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path, same_end, outcome):

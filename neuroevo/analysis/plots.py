@@ -1,5 +1,7 @@
 """Figures as ``matplotlib.figure.Figure`` objects (no pyplot state), saved as PNG and sent
 to TensorBoard by the run."""
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 
@@ -18,6 +20,17 @@ def panels(x, rows, *, xlabel, title=None):
     if title:
         fig.suptitle(title)
     return fig
+
+
+def pixels(figure, dpi=100):
+    """The figure drawn once by Agg at ``dpi``: its RGBA pixels, an (H, W, 4) uint8 array. A run
+    writes these to its PNG file and to TensorBoard; ``savefig`` and TensorBoard's
+    ``add_figure`` would each draw the figure again (with the constrained layout, most of a
+    run's closing second)."""
+    figure.set_dpi(dpi)
+    canvas = FigureCanvasAgg(figure)
+    canvas.draw()
+    return np.array(canvas.buffer_rgba())
 
 
 def fitness_curve(history):

@@ -16,6 +16,12 @@ from dataclasses import dataclass
 
 import torch
 
+# torch guards Optimizer.add_param_group against dynamo tracing with a wrapper whose first call
+# imports torch._dynamo, over a second of every process's start; a population optimizer is never
+# compiled, so it calls the function inside the guard
+_add_param_group = getattr(torch.optim.Optimizer.add_param_group, "__wrapped__",
+                           torch.optim.Optimizer.add_param_group)
+
 STATE_KEYS = ("optimizer", "layout", "state", "param_groups", "generator")
 
 
@@ -89,7 +95,7 @@ class PopulationOptimizer(torch.optim.Optimizer):
         raise NotImplementedError
 
     def add_param_group(self, param_group):
-        super().add_param_group(param_group)
+        _add_param_group(self, param_group)
         group = self.param_groups[-1]
         try:
             self._check_params(group["params"])

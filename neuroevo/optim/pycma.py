@@ -16,11 +16,17 @@ import torch
 from neuroevo.genomes import check_bounds
 from neuroevo.optim.base import SamplingOptimizer, check_positive
 
-try:  # the optional ``bench`` extra
-    import cma
-    from threadpoolctl import threadpool_limits
-except ImportError:
-    cma = None
+
+def _bench_packages():
+    """``cma`` and ``threadpoolctl``'s ``threadpool_limits``, imported on first use: they are
+    the optional ``bench`` extra, and ``cma`` imports matplotlib (about 0.4 s of every start)."""
+    try:
+        import cma
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        raise ValueError("PyCMAOptimizer needs the cma and threadpoolctl packages: "
+                         "pip install 'neuroevo[bench]'") from None
+    return cma, threadpool_limits
 
 
 class PyCMAOptimizer(SamplingOptimizer):
@@ -55,9 +61,7 @@ class PyCMAOptimizer(SamplingOptimizer):
     """
 
     def __init__(self, params, *, sigma0=0.5, init_range=None, generator=None):
-        if cma is None:
-            raise ValueError("PyCMAOptimizer needs the cma and threadpoolctl packages: "
-                             "pip install 'neuroevo[bench]'")
+        self.cma, self.threadpool_limits = _bench_packages()
         super().__init__(params, dict(sigma0=sigma0, init_range=init_range), generator)
         init_range = self.param_groups[0]["init_range"]
         if init_range is None:
@@ -80,7 +84,7 @@ class PyCMAOptimizer(SamplingOptimizer):
         rng = np.random.default_rng(self.seed)
         options = {"popsize": self.population_size, "randn": lambda n, dim: rng.standard_normal((n, dim)),
                    "verbose": -9, "verb_disp": 0, "verb_log": 0, "verb_filenameprefix": ""}
-        self.es = cma.CMAEvolutionStrategy(self.x0.numpy(), self.param_groups[0]["sigma0"], options)
+        self.es = self.cma.CMAEvolutionStrategy(self.x0.numpy(), self.param_groups[0]["sigma0"], options)
         self.told = torch.empty(0, self.population_size, dtype=torch.float64)
 
     @property
@@ -89,25 +93,25 @@ class PyCMAOptimizer(SamplingOptimizer):
         return float(self.es.sigma)
 
     def _ask(self):
-        with threadpool_limits(1):
+        with self.threadpool_limits(1):
             self.asked = self.es.ask()
         return torch.as_tensor(np.asarray(self.asked), dtype=torch.float64, device=self.device)
 
     def _tell(self, fitness):
         # flat fitness (a whole population failing at once) is expected early on: no warning
-        with warnings.catch_warnings(), threadpool_limits(1):
+        with warnings.catch_warnings(), self.threadpool_limits(1):
             warnings.simplefilter("ignore")
             self.es.tell(self.asked, (-fitness).tolist())
         self.told = torch.cat((self.told, fitness.cpu().unsqueeze(0)))
 
     def _algorithm_state(self):
         return {"x0": self.x0.clone(), "seed": self.seed, "told": self.told.clone(),
-                "cma_version": cma.__version__}
+                "cma_version": self.cma.__version__}
 
     def _load_algorithm_state(self, state):
-        if state["cma_version"] != cma.__version__:
+        if state["cma_version"] != self.cma.__version__:
             raise ValueError(f"the state was saved with cma {state['cma_version']}, this is "
-                             f"cma {cma.__version__}: the replay would not be exact")
+                             f"cma {self.cma.__version__}: the replay would not be exact")
         self.x0, self.seed = state["x0"].to(torch.float64), int(state["seed"])
         if self.x0.shape != (self.n_genes,) or state["told"].shape[1:] != (self.population_size,):
             raise ValueError("the state dict's strings or population size do not match this optimizer's")

@@ -78,7 +78,6 @@ import torch
 from torch import Tensor
 from torch._higher_order_ops.while_loop import while_loop
 
-from neuroevo.rollouts.columns import SplitColumns
 from neuroevo.rollouts.eager import ControllerPolicy, advance, tracking_error
 
 COMPILE_ENV = "NEUROEVO_COMPILE"
@@ -228,6 +227,10 @@ class _Kernel:
     PAD_TO = 128
 
     def __init__(self, fn, size):
+        # imported here: the pass imports inductor, about 1 s that a process which never
+        # compiles (NEUROEVO_COMPILE=0, an eager recipe, the command line's refusals) is spared
+        from neuroevo.rollouts.columns import SplitColumns
+
         # while_loop graphs are left out of inductor's on-disk graph cache unless marked; the
         # cache key hashes the loop's subgraphs, so a changed plant or controller is a new key
         options = {"post_grad_custom_pre_pass": SplitColumns(), "unsafe_marked_cacheable_functions":
