@@ -3,7 +3,7 @@
     neuroevo run RECIPE.toml [--seed N] [--out DIR] [--set section.key=value ...]
     neuroevo run RECIPE.toml --seeds 0-9 [--out DIR] [--one-at-a-time]   a seed study, its table
     neuroevo run --resume DIR [--set run.generations=N]
-    neuroevo replay RUN_DIR [--episodes N] [--seed S] [--render-frames]   a gymnasium run's best.pt
+    neuroevo replay RUN_DIR [--episodes N] [--seed S] [--render-frames] [--video]   a gymnasium run's best.pt
     torchrun --nproc_per_node=N -m neuroevo run ...   the same, spread over N processes
 
 Every bad input (an argument, a recipe, a run folder's checkpoint) is refused before any work
@@ -71,6 +71,8 @@ def build_parser():
     replay.add_argument("--episodes", type=int, help="episodes to play (default: the run's test episodes)")
     replay.add_argument("--seed", type=int, help="reset seed (default: the run's test seed)")
     replay.add_argument("--render-frames", action="store_true", help="save figures/replay_frames.png")
+    replay.add_argument("--video", action="store_true",
+                        help="save the first episode as figures/replay.mp4 (the video extra)")
     return parser
 
 

@@ -18,6 +18,7 @@ from neuroevo.recipe import RecipeError, build_settings
 from neuroevo.tasks.gymnasium import GymnasiumTask, episode_returns, make_vector_env
 
 STRIP_FRAMES = 8
+VIDEO_FPS = 30
 
 
 def load_best(run_dir):
@@ -32,31 +33,56 @@ def load_best(run_dir):
     return build_settings(GymnasiumTask, settings, "task"), best
 
 
-def replay(run_dir, episodes=None, seed=None, frames=False):
+def replay(run_dir, episodes=None, seed=None, frames=False, video=False):
     """Play the best policy of ``run_dir``: ``episodes`` episodes reset with ``seed`` (the run's
     test episodes by default). Returns the returns and their mean; with ``frames``, also a strip
-    of frames of the first episode, played alone from ``seed``, saved in the run's figures/."""
+    of frames of the first episode, played alone from ``seed``, saved in the run's figures/;
+    with ``video``, that episode as figures/replay.mp4."""
     task, best = load_best(run_dir)
     episodes = episodes or task.test_episodes
     seed = task.test_seed if seed is None else seed
     returns = task.test_return(best["genome"], best["policy_state"], episodes, seed)
     result = {"episodes": episodes, "seed": seed, "returns": returns.tolist(),
               "mean_return": float(returns.mean())}
-    if frames:
-        result["frames"] = str(save_frame_strip(task, best, seed, Path(run_dir) / "figures"))
+    if frames or video:
+        images, folder = rendered_episode(task, best, seed), Path(run_dir) / "figures"
+        folder.mkdir(exist_ok=True)
+        if frames:
+            result["frames"] = str(save_frame_strip(images, folder / "replay_frames.png"))
+        if video:
+            result["video"] = str(save_video(images, folder / "replay.mp4"))
     return result
 
 
-def save_frame_strip(task, best, seed, folder):
-    """Render the policy's episode from ``seed`` (one copy, ``render_mode="rgb_array"``) and save
-    ``STRIP_FRAMES`` evenly spaced frames side by side as ``replay_frames.png``."""
+def rendered_episode(task, best, seed):
+    """The frames of the policy's episode from ``seed`` (one copy, ``render_mode="rgb_array"``):
+    the frame before each step, rendered when the policy observes it."""
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # off-screen frames: pygame needs no display
     vec = make_vector_env(task.env_id, 1, task.kwargs, task.max_episode_steps, render_mode="rgb_array")
-    images = []  # the frame before each step, rendered when the policy observes it
+    images = []
     episode_returns(vec, task.network, task.population_of(best["genome"].unsqueeze(0)), 1, seed,
                     task.max_episode_steps, task.normalizer_of(best["policy_state"]),
                     lambda _: images.append(np.asarray(vec.render()[0])))
     vec.close()
+    return images
+
+
+def save_video(images, path):
+    """``images`` as an H.264 mp4 at ``VIDEO_FPS`` frames a second (imageio's ffmpeg plugin, the
+    ``video`` extra); the frames padded to even sizes, as the codec needs, not resized."""
+    try:
+        import imageio.v3 as iio
+        import imageio_ffmpeg  # noqa: F401 - the ffmpeg binary imageio writes with
+    except ImportError:
+        raise RecipeError("--video needs imageio and imageio-ffmpeg: pip install 'neuroevo[video]'") from None
+    frames = np.stack(images)
+    pad = [(0, 0), (0, frames.shape[1] % 2), (0, frames.shape[2] % 2), (0, 0)]
+    iio.imwrite(path, np.pad(frames, pad), fps=VIDEO_FPS, codec="libx264", macro_block_size=1)
+    return path
+
+
+def save_frame_strip(images, path):
+    """``STRIP_FRAMES`` evenly spaced ``images`` side by side, saved at ``path``."""
     picks = np.linspace(0, len(images) - 1, min(STRIP_FRAMES, len(images))).round().astype(int)
     figure = Figure(figsize=(2 * len(picks), 2))
     for k, index in enumerate(picks):
@@ -64,15 +90,14 @@ def save_frame_strip(task, best, seed, folder):
         axes.imshow(images[index])
         axes.set_title(f"step {index}", fontsize=8)
         axes.axis("off")
-    folder.mkdir(exist_ok=True)
-    figure.savefig(folder / "replay_frames.png", dpi=100)
-    return folder / "replay_frames.png"
+    figure.savefig(path, dpi=100)
+    return path
 
 
 def command(args):
     """``neuroevo replay`` (neuroevo/cli.py): print the replay as JSON; exit status 2 on a bad folder."""
     try:
-        result = replay(args.run_dir, args.episodes, args.seed, args.render_frames)
+        result = replay(args.run_dir, args.episodes, args.seed, args.render_frames, args.video)
     except RecipeError as error:
         print(f"neuroevo: error: {error}", file=sys.stderr)
         return 2

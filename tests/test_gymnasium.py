@@ -14,7 +14,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from neuroevo import BatchedMLP, MGAOptimizer, cli
+from neuroevo import BatchedFullyRecurrent, BatchedMLP, MGAOptimizer, cli
 from neuroevo.recipe import RecipeError
 from neuroevo.replay import replay
 from neuroevo.run import Run
@@ -90,6 +90,36 @@ def test_returns_equal_a_hand_written_loop(env_id, to_action):
     assert not np.array_equal(task.last_returns, expected)
 
 
+def test_a_recurrent_policy_carries_its_memory_within_an_episode_from_zero():
+    """A fully recurrent policy (3 units, the first the torque) on Pendulum: equal to a loop that
+    plays each episode alone with `BatchedFullyRecurrent.step` from zero memory; and the memory
+    matters (the same weights with W_rec zeroed score otherwise)."""
+    task = GymnasiumTask(env_id="Pendulum-v1", policy="fully_recurrent", hidden=3, episodes=2,
+                         max_episode_steps=40)
+    task.start(seed=3)
+    genomes = torch.empty(4, task.n_genes).uniform_(-2, 2, generator=torch.Generator().manual_seed(2))
+    task.fitness(genomes)
+    net, seed = BatchedFullyRecurrent(3, 3, 1), generation_seed(3, 0)
+    expected = np.zeros((4, 2))
+    for i in range(4):
+        for e in range(2):
+            env = gymnasium.make("Pendulum-v1", max_episode_steps=40)
+            to_action = ActionMap(env.action_space)  # tested above
+            obs, _ = env.reset(seed=seed + e)
+            memory, done = torch.zeros(1, 3), False
+            while not done:
+                y, memory = net.step(genomes[i:i + 1], memory, torch.as_tensor(obs, dtype=torch.float32)[None])
+                obs, reward, terminated, truncated, _ = env.step(to_action(y.numpy().astype(np.float64))[0])
+                expected[i, e] += reward
+                done = terminated or truncated
+    np.testing.assert_array_equal(task.last_returns, expected.mean(1))
+    memoryless = genomes.clone()
+    memoryless[:, net.n_input_weights:net.n_input_weights + 9] = 0.0
+    task.start(seed=3)
+    task.fitness(memoryless)
+    assert not np.allclose(task.last_returns, expected.mean(1))
+
+
 def test_action_maps_discrete_argmax_and_box_scaled_and_clipped():
     discrete = ActionMap(spaces.Discrete(3, start=-1))
     assert discrete(np.array([[0.1, 0.9, -1.0], [1.0, 0.0, 0.5]])).tolist() == [0, -1]
@@ -145,12 +175,23 @@ def test_statistics_are_checkpointed_and_saved_with_the_best_and_replay_gives_it
     assert task.test_return(best["genome"]).mean() != summary["test_return"]
 
 
-def test_replay_command_plays_other_seeds_and_renders_frames(tmp_path, capsys):
+def test_replay_command_plays_other_seeds_and_renders_frames_and_a_video(tmp_path, capsys, monkeypatch):
+    """CartPole's reward is 1 a step, so the first episode's return is its number of frames."""
+    import imageio.v3 as iio
+
     Run.start(recipe(tmp_path, "CartPole-v1", 50, "false"), tmp_path / "run", seed=0).run(progress=False)
-    assert cli.main(["replay", str(tmp_path / "run"), "--episodes", "2", "--seed", "5", "--render-frames"]) == 0
+    assert cli.main(["replay", str(tmp_path / "run"), "--episodes", "2", "--seed", "5", "--render-frames",
+                     "--video"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["seed"] == 5 and len(result["returns"]) == 2
     assert (tmp_path / "run" / "figures" / "replay_frames.png").stat().st_size > 1000
+    video = iio.imread(result["video"])
+    assert result["video"] == str(tmp_path / "run" / "figures" / "replay.mp4")
+    assert video.shape == (result["returns"][0], 400, 600, 3)  # CartPole's 600 x 400 frames, unresized
+    monkeypatch.setitem(sys.modules, "imageio.v3", None)  # the video extra not installed
+    assert cli.main(["replay", str(tmp_path / "run"), "--video"]) == 2
+    assert capsys.readouterr().err.strip() == ("neuroevo: error: --video needs imageio and "
+                                               "imageio-ffmpeg: pip install 'neuroevo[video]'")
     assert cli.main(["replay", str(tmp_path / "nothing")]) == 2
     assert capsys.readouterr().err.strip() == f"neuroevo: error: nothing to replay: no best.pt in {tmp_path / 'nothing'}"
 

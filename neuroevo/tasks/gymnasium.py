@@ -56,11 +56,11 @@ from gymnasium.vector import SyncVectorEnv
 from torch import nn
 
 from neuroevo.analysis.plots import panels
-from neuroevo.controllers import BatchedMLP
 from neuroevo.modules import population_forward
 from neuroevo.recipe import MAX_HIDDEN, MAX_STEPS, RecipeError, SettingError, check_settings, setting
+from neuroevo.recurrent import CONTROLLERS, build_controller
 
-POLICIES = ("mlp", "module")
+POLICIES = (*CONTROLLERS, "module")  # "mlp", "elman", "fully_recurrent", "module"
 TRANSFORMS = ("shift", "ranks")
 OBSERVATION_CLIP = 5.0  # standard deviations; keeps a rare extreme observation from saturating the net
 
@@ -175,13 +175,23 @@ def flat_to_params(module, genomes):
     return params
 
 
-def policy_outputs(policy, population, observations):
+def start_memory(policy, size, episodes):
+    """A controller with memory's ``(P, episodes, n_memory)`` zeros, the start of every episode
+    (the protocol of `neuroevo.recurrent`); None for a policy without memory."""
+    return policy.initial_memory(size * episodes).view(size, episodes, -1) if hasattr(policy, "step") else None
+
+
+def policy_outputs(policy, population, observations, memory=None):
     """Outputs ``(P, E, n_outputs)`` of every individual for its own ``(P, E, n_obs)``
-    observations: ``policy`` is a `BatchedMLP` (``population`` its ``(P, n_weights)`` genomes)
-    or an ``nn.Module`` (``population`` a `neuroevo.module_population` dict)."""
+    observations, and the new memory (None without): ``policy`` is a batched controller
+    (`BatchedMLP`, or one with memory, `neuroevo.recurrent`, stepped from ``memory``;
+    ``population`` its ``(P, n_weights)`` genomes) or an ``nn.Module`` (``population`` a
+    `neuroevo.module_population` dict)."""
     if isinstance(policy, nn.Module):
-        return population_forward(policy, population, observations, shared_input=False)
-    return policy(population, observations)
+        return population_forward(policy, population, observations, shared_input=False), None
+    if memory is not None:
+        return policy.step(population, memory, observations)
+    return policy(population, observations), None
 
 
 def population_size(population):
@@ -213,13 +223,14 @@ def episode_returns(vec, policy, population, episodes, seed, max_steps, normaliz
     actions_of = ActionMap(vec.single_action_space)
     observations, _ = vec.reset(seed=reset_seeds(vec, seed, size, episodes))
     returns, live = np.zeros(vec.num_envs), np.ones(vec.num_envs, bool)
+    memory = start_memory(policy, size, episodes)
     for _ in range(max_steps):
         flat = observations.reshape(vec.num_envs, -1)
         if observe is not None:
             observe(flat[live])
         inputs = torch.as_tensor(normalizer(flat.astype(np.float64)) if normalizer else flat, dtype=torch.float32)
         with torch.no_grad():
-            outputs = policy_outputs(policy, population, inputs.view(size, episodes, -1))
+            outputs, memory = policy_outputs(policy, population, inputs.view(size, episodes, -1), memory)
         actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy().astype(np.float64))
         observations, rewards, done = step_live(vec, actions, live)
         returns[live] += rewards[live]
@@ -291,7 +302,9 @@ class GymnasiumTask:
     """Evolve a policy for the Gymnasium env ``env_id`` (see the module docstring).
 
     ``policy = "mlp"``: the paper's network (`neuroevo.BatchedMLP`, ``hidden`` bipolar-sigmoid
-    units, outputs in [-1, 1]); ``policy = "module"``: the ``nn.Module`` that ``module``
+    units, outputs in [-1, 1]); ``"elman"`` or ``"fully_recurrent"``: a controller with memory
+    (`neuroevo.recurrent`, ``hidden`` recurrent units), its memory zero at the start of every
+    episode and carried from step to step within it; ``policy = "module"``: the ``nn.Module`` that ``module``
     (``"package.module:function"``) returns when called with (observation size, action
     outputs), its parameters laid end to end as the genome. ``max_episode_steps = 0`` and an
     unset ``success_return`` take the env spec's values (written out in the run's recipe.toml).
@@ -327,14 +340,14 @@ class GymnasiumTask:
         self.n_outputs = ActionMap(probe.single_action_space).n_outputs
         probe.close()
         self.network = self.build_policy()
-        self.n_genes = self.network.n_weights if isinstance(self.network, BatchedMLP) else \
-            sum(p.numel() for p in self.network.parameters())
+        self.n_genes = sum(p.numel() for p in self.network.parameters()) \
+            if isinstance(self.network, nn.Module) else self.network.n_weights
         self.start(0)
         self._envs = {}  # number of copies -> vector env, made once
 
     def build_policy(self):
-        if self.policy == "mlp":
-            return BatchedMLP(self.n_observations, self.hidden, self.n_outputs)
+        if self.policy != "module":
+            return build_controller(self.policy, self.n_observations, self.hidden, self.n_outputs)
         path, _, name = self.module.partition(":")
         try:
             factory = getattr(importlib.import_module(path), name)
@@ -383,7 +396,7 @@ class GymnasiumTask:
         return self._envs[copies]
 
     def population_of(self, genomes):
-        return genomes if isinstance(self.network, BatchedMLP) else flat_to_params(self.network, genomes)
+        return flat_to_params(self.network, genomes) if isinstance(self.network, nn.Module) else genomes
 
     def play(self, genomes, episodes, seed, normalizer, observe=None):
         """``(P, episodes)`` returns of ``genomes`` from the reset ``seed``."""
