@@ -266,3 +266,29 @@ def test_the_readme_example_runs_as_printed():
     namespace = {}
     exec(compile(code.replace("range(15)", "range(2)").replace("print(", "_ = ("), "README.md", "exec"), namespace)
     assert namespace["closure"].calls == 2 and namespace["closure"].last_returns.shape == (50,)
+
+
+def test_the_peer_benchmarks_evotorch_policy_acts_as_evotorch_and_the_neuroevo_rows_run(tmp_path, capsys):
+    """neuroevo.benchmarks.peers (EvoTorch itself is not in the test extra): an EvoTorch policy's
+    clipped Box action comes out of the task's action map unchanged, its argmax scores pass as
+    they are; the neuroevo rows of CartPole-v1, seed 0, meet the recipe's success test."""
+    from neuroevo.benchmarks import peers
+
+    class Raw(nn.Module):  # what EvoTorch's clip wrapper receives: unbounded outputs
+        def forward(self, x):
+            return x[:, :1] * 10.0
+
+    box = spaces.Box(-2.0, 2.0, (1,), dtype=np.float32)
+    observations = torch.tensor([[[0.05, 0], [-0.1, 0], [0.3, 0], [-0.3, 0]]])
+    outputs = peers.EvoTorchPolicy(Raw(), box)(None, observations)
+    assert ActionMap(box)(outputs.reshape(4, 1).numpy()).ravel().tolist() == [0.5, -1.0, 2.0, -2.0]
+    scores = peers.EvoTorchPolicy(Raw(), spaces.Discrete(2))(None, observations)
+    assert torch.equal(scores, observations[..., :1] * 10.0)
+    assert peers.recipe_of("CartPole-v1", "neuroevo SNES")["optimizer"] == {"name": "snes", "sigma0": peers.SIGMA0}
+    out = tmp_path / "peers.json"
+    peers.main(["--envs", "CartPole-v1", "--seeds", "0", "--methods", "neuroevo MGA", "neuroevo SNES",
+                "--json", str(out)])
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["method"] for r in rows] == ["neuroevo MGA", "neuroevo SNES"]
+    assert all(r["solved"] == 1 and r["episodes"][0] <= 5000 for r in rows)
+    assert "| CartPole-v1 | neuroevo MGA | 1/1 |" in capsys.readouterr().out

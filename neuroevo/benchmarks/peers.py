@@ -1,0 +1,162 @@
+"""EvoTorch's GymNE beside neuroevo on Gymnasium envs: the same budget, seeds and success test.
+
+    python -m neuroevo.benchmarks.peers [--envs CartPole-v1 ...] [--seeds 0-4] [--json FILE]
+
+For each env, its recipe `recipes/gym_*_mga.toml` fixes the budget (P x generations x episodes
+training episodes), the network width, the observation normalization and the success test: a
+generation's fittest policy must reach ``success_return`` over the recipe's ``test_episodes``
+(reset with ``test_seed``; not counted as training). Four methods meet that test, each on seeds
+``--seeds``:
+
+- ``neuroevo MGA``: the recipe as it is;
+- ``neuroevo SNES``: the recipe with its optimizer table replaced by SNES (``SIGMA0``, the
+  recipe's population size as the sample size);
+- ``EvoTorch SNES``: ``evotorch.neuroevolution.GymNE`` (its documented use: one env stepped per
+  solution, ``Linear(obs, H) >> Tanh() >> Linear(H, actions)``, argmax for ``Discrete``, outputs
+  clipped to a ``Box``) with ``evotorch.algorithms.SNES`` of the same sample size and initial
+  step size, and its own observation normalization when the recipe normalizes; each generation
+  its population's best (``pop_best``) plays the same test episodes through `EvoTorchPolicy`.
+  EvoTorch resets its env without a seed, so its runs are not repeatable: ``torch`` and
+  ``numpy`` are seeded, the env's start states are not.
+
+Episodes to success count the training episodes up to and including the solving generation;
+wall time is each run's own. Needs EvoTorch, in the ``bench`` extra (it brings ray
+and pandas, so the test extra leaves it out; the suite tests the neuroevo rows and the adapter).
+"""
+import argparse
+import importlib.metadata
+import json
+import platform
+import time
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from neuroevo.recipe import RECIPES, load_recipe
+from neuroevo.run import Run, resolve
+from neuroevo.study import parse_seeds
+from neuroevo.tasks.gymnasium import episode_returns, make_vector_env
+
+ENV_RECIPES = {"CartPole-v1": "gym_cartpole_mga", "Acrobot-v1": "gym_acrobot_mga",
+               "MountainCarContinuous-v0": "gym_mountaincar_mga", "Pendulum-v1": "gym_pendulum_mga",
+               "LunarLander-v3": "gym_lunarlander_mga"}
+SIGMA0 = 0.5  # both SNES: the initial step size of every weight
+METHODS = ("neuroevo MGA", "neuroevo SNES", "EvoTorch SNES")
+
+
+def recipe_of(env_id, method):
+    """The env's recipe dict, with SNES as its optimizer for ``"neuroevo SNES"``."""
+    recipe = load_recipe(RECIPES / f"{ENV_RECIPES[env_id]}.toml")
+    recipe["run"]["figures"] = False
+    if method == "neuroevo SNES":
+        recipe["optimizer"] = {"name": "snes", "sigma0": SIGMA0}
+    return recipe
+
+
+def neuroevo_run(env_id, method, seed):
+    """``(episodes to success or None, wall time s)`` of one neuroevo run."""
+    with TemporaryDirectory() as folder:
+        summary = Run.start_as(resolve(recipe_of(env_id, method)), Path(folder) / "run", seed).run(progress=False)
+    return summary["episodes_to_success"], summary["wall_time_s"]
+
+
+class EvoTorchPolicy:
+    """An EvoTorch policy module as a batched controller of `episode_returns` for one individual:
+    its actions put back in neuroevo's convention, outputs in [-1, 1] that the task's action map
+    scales onto the action space (an argmax's scores as they are; a clipped ``Box`` action
+    rescaled)."""
+
+    def __init__(self, module, space):
+        self.module, self.space = module, space
+
+    def __call__(self, population, observations):
+        outputs = self.module(observations.reshape(-1, observations.shape[-1]))
+        if isinstance(self.space, spaces.Box):
+            low, high = (torch.as_tensor(b, dtype=outputs.dtype) for b in (self.space.low, self.space.high))
+            outputs = 2 * (outputs.clamp(low, high) - low) / (high - low) - 1
+        return outputs.view(1, -1, outputs.shape[-1])
+
+
+def evotorch_run(env_id, seed):
+    """``(episodes to success or None, wall time s)`` of one EvoTorch GymNE + SNES run."""
+    from evotorch.algorithms import SNES
+    from evotorch.neuroevolution import GymNE
+
+    recipe = recipe_of(env_id, "EvoTorch SNES")
+    task, population, generations = recipe["task"], recipe["population"]["size"], recipe["run"]["generations"]
+    setup = resolve(recipe)
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    begun = time.perf_counter()
+    problem = GymNE(env=env_id, network=f"Linear(obs_length, {setup.task.hidden}) >> Tanh() >> Linear({setup.task.hidden}, act_length)",
+                    observation_normalization=bool(task.get("normalize_observations", False)),
+                    num_episodes=setup.task.episodes, episode_length=setup.task.max_episode_steps)
+    searcher = SNES(problem, popsize=population, stdev_init=SIGMA0)
+    test_env = make_vector_env(env_id, setup.task.test_episodes, max_episode_steps=setup.task.max_episode_steps)
+    budget = population * generations * setup.task.episodes
+    solved = None
+    while solved is None and searcher.status.get("total_episode_count", 0) < budget:
+        searcher.step()
+        policy = EvoTorchPolicy(problem.to_policy(searcher.status["pop_best"]), test_env.single_action_space)
+        with torch.no_grad():
+            returns = episode_returns(test_env, policy, torch.zeros(1, 1), setup.task.test_episodes,
+                                      setup.task.test_seed, setup.task.max_episode_steps)
+        if returns.mean() >= setup.task.success_return:
+            solved = int(searcher.status["total_episode_count"])
+    test_env.close()
+    return solved, time.perf_counter() - begun
+
+
+def quartiles(values):
+    return [float(v) for v in np.percentile(values, [50, 25, 75])] if values else None
+
+
+def compare(env_ids, seeds, methods=METHODS):
+    """One row per env and method: the runs, solved count, episodes to success and wall times."""
+    rows = []
+    for env_id in env_ids:
+        for method in methods:
+            runs = [evotorch_run(env_id, seed) if method.startswith("EvoTorch") else neuroevo_run(env_id, method, seed)
+                    for seed in seeds]
+            solved = [episodes for episodes, _ in runs if episodes is not None]
+            rows.append({"env": env_id, "method": method, "seeds": list(seeds), "episodes": [r[0] for r in runs],
+                         "wall_s": [r[1] for r in runs], "solved": len(solved),
+                         "episodes_to_success": quartiles(solved), "median_wall_s": float(np.median([r[1] for r in runs]))})
+            print(table(rows[-1:], header=not rows[:-1]), flush=True)
+    return rows
+
+
+def table(rows, header=True):
+    lines = ["| env | method | solved | episodes to success, median [q25, q75] | median wall s a run |",
+             "| --- | --- | --- | --- | --- |"] if header else []
+    for r in rows:
+        q = r["episodes_to_success"]
+        episodes = f"{q[0]:,.0f} [{q[1]:,.0f}, {q[2]:,.0f}]" if q else "none solved"
+        lines.append(f"| {r['env']} | {r['method']} | {r['solved']}/{len(r['seeds'])} | {episodes} | {r['median_wall_s']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m neuroevo.benchmarks.peers", description=__doc__.split("\n")[0])
+    parser.add_argument("--envs", nargs="+", default=["CartPole-v1", "Acrobot-v1", "MountainCarContinuous-v0"],
+                        choices=list(ENV_RECIPES))
+    parser.add_argument("--seeds", default="0-4", help="seeds like 0-4 or 0,2,5")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--json", type=Path, help="also write the rows to this JSON file")
+    args = parser.parse_args(argv)
+    begun = time.time()
+    rows = compare(args.envs, parse_seeds(args.seeds), args.methods)
+    if args.json:
+        versions = {"torch": torch.__version__}
+        if any(method.startswith("EvoTorch") for method in args.methods):
+            versions["evotorch"] = importlib.metadata.version("evotorch")
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"machine": platform.machine(), **versions,
+                                         "seconds": time.time() - begun, "rows": rows}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
