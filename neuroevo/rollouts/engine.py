@@ -303,7 +303,10 @@ def _run_compiled(key, run, stats):
     full text go to the compile log, and one line of warning names the log."""
     try:
         stats.compiled = True
-        return run()
+        # the inputs are detached, so grad mode changes nothing but the guards: always off, one
+        # trace (a run's fitness is evaluated under the optimizer's no_grad, its champion test not)
+        with torch.no_grad():
+            return run()
     except Exception as error:  # noqa: BLE001 - a compiler failure, of whatever kind
         log = compile_log_path()
         log.parent.mkdir(parents=True, exist_ok=True)
