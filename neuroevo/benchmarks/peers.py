@@ -85,26 +85,25 @@ def evotorch_run(env_id, seed):
     from evotorch.algorithms import SNES
     from evotorch.neuroevolution import GymNE
 
-    recipe = recipe_of(env_id, "EvoTorch SNES")
-    task, population, generations = recipe["task"], recipe["population"]["size"], recipe["run"]["generations"]
-    setup = resolve(recipe)
+    setup = resolve(recipe_of(env_id, "EvoTorch SNES"))
+    task, population = setup.task, setup.population.size
     torch.manual_seed(seed)
     np.random.seed(seed)
     begun = time.perf_counter()
-    problem = GymNE(env=env_id, network=f"Linear(obs_length, {setup.task.hidden}) >> Tanh() >> Linear({setup.task.hidden}, act_length)",
-                    observation_normalization=bool(task.get("normalize_observations", False)),
-                    num_episodes=setup.task.episodes, episode_length=setup.task.max_episode_steps)
+    problem = GymNE(env=env_id, network=f"Linear(obs_length, {task.hidden}) >> Tanh() >> Linear({task.hidden}, act_length)",
+                    observation_normalization=task.normalize_observations, num_episodes=task.episodes,
+                    episode_length=task.max_episode_steps)
     searcher = SNES(problem, popsize=population, stdev_init=SIGMA0)
-    test_env = make_vector_env(env_id, setup.task.test_episodes, max_episode_steps=setup.task.max_episode_steps)
-    budget = population * generations * setup.task.episodes
+    test_env = make_vector_env(env_id, task.test_episodes, max_episode_steps=task.max_episode_steps)
+    budget = population * setup.run.generations * task.episodes
     solved = None
     while solved is None and searcher.status.get("total_episode_count", 0) < budget:
         searcher.step()
         policy = EvoTorchPolicy(problem.to_policy(searcher.status["pop_best"]), test_env.single_action_space)
         with torch.no_grad():
-            returns = episode_returns(test_env, policy, torch.zeros(1, 1), setup.task.test_episodes,
-                                      setup.task.test_seed, setup.task.max_episode_steps)
-        if returns.mean() >= setup.task.success_return:
+            returns = episode_returns(test_env, policy, torch.zeros(1, 1), task.test_episodes,
+                                      task.test_seed, task.max_episode_steps)
+        if returns.mean() >= task.success_return:
             solved = int(searcher.status["total_episode_count"])
     test_env.close()
     return solved, time.perf_counter() - begun
