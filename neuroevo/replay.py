@@ -39,6 +39,7 @@ def replay(run_dir, episodes=None, seed=None, frames=False, video=False):
     of frames of the first episode, played alone from ``seed``, saved in the run's figures/;
     with ``video``, that episode as figures/replay.mp4."""
     task, best = load_best(run_dir)
+    iio = video_module() if video else None  # a missing extra is refused before any work
     episodes = episodes or task.test_episodes
     seed = task.test_seed if seed is None else seed
     returns = task.test_return(best["genome"], best["policy_state"], episodes, seed)
@@ -50,7 +51,7 @@ def replay(run_dir, episodes=None, seed=None, frames=False, video=False):
         if frames:
             result["frames"] = str(save_frame_strip(images, folder / "replay_frames.png"))
         if video:
-            result["video"] = str(save_video(images, folder / "replay.mp4"))
+            result["video"] = str(save_video(iio, images, folder / "replay.mp4"))
     return result
 
 
@@ -67,14 +68,19 @@ def rendered_episode(task, best, seed):
     return images
 
 
-def save_video(images, path):
-    """``images`` as an H.264 mp4 at ``VIDEO_FPS`` frames a second (imageio's ffmpeg plugin, the
-    ``video`` extra); the frames padded to even sizes, as the codec needs, not resized."""
+def video_module():
+    """imageio's v3 API, with the ffmpeg binary of imageio-ffmpeg (the ``video`` extra)."""
     try:
         import imageio.v3 as iio
         import imageio_ffmpeg  # noqa: F401 - the ffmpeg binary imageio writes with
     except ImportError:
         raise RecipeError("--video needs imageio and imageio-ffmpeg: pip install 'neuroevo[video]'") from None
+    return iio
+
+
+def save_video(iio, images, path):
+    """``images`` as an H.264 mp4 at ``VIDEO_FPS`` frames a second, written by ``iio``
+    (`video_module`); the frames padded to even sizes, as the codec needs, not resized."""
     frames = np.stack(images)
     pad = [(0, 0), (0, frames.shape[1] % 2), (0, frames.shape[2] % 2), (0, 0)]
     iio.imwrite(path, np.pad(frames, pad), fps=VIDEO_FPS, codec="libx264", macro_block_size=1)
