@@ -311,7 +311,7 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     monkeypatch.setattr(rollouts, "MIN_REPS", 1)
     monkeypatch.setattr(rollouts, "MIN_TOTAL_S", 0.0)
     out = tmp_path / "rollouts.json"
-    rollouts.main(["--populations", "16", "--steps", "20", "--json", str(out)])
+    rollouts.main(["--populations", "16", "--steps", "20", "--gymnasium", "--json", str(out)])
     printed = capsys.readouterr().out
     result = json.loads(out.read_text())
     assert {"machine", "steps", "populations", "compiled", "rows", "ratios", "first_call_s",
@@ -330,6 +330,10 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     assert not result["compiled"] and "eager fallback" in printed
     assert "SinglePole" in printed and "double_pole.toml generation" in printed
     assert "UserPole" in printed and "bench wall time" in printed
+    gym = {r["env"]: r for r in result["gymnasium"]}
+    assert set(gym) == {"CartPole-v1", "Acrobot-v1", "Pendulum-v1", "LunarLander-v3"}
+    assert all(r["population"] == 16 and r["task_copy_steps_per_s"] > 0 for r in gym.values())
+    assert "| Pendulum-v1 | 16 |" in printed
 
 
 @pytest.mark.parametrize("task_name, settings", [("cart_pole", dict(max_steps=300)),

@@ -62,7 +62,9 @@ JSON (``--json``): {"machine": {... "load_average"}, "steps": N, "populations": 
 "best_steps", "mean_steps", "best_steps_eager", "population"}, "arms": [{"recipe",
 "population", "steps", "engine_s", "eager_s", "first_call_s", "max_relative_difference"}...],
 "agreement": [{"plant", "controllers", "steps", "differing_failure_steps",
-"largest_difference"}...], "notes": [...]}.
+"largest_difference"}...], "notes": [...]}; with ``--gymnasium``, "gymnasium": the rows of
+`neuroevo.benchmarks.gymnasium.overhead` (the gymnasium task's stepping overhead over the raw
+vector env, P = the first of ``--populations``).
 """
 import argparse
 import json
@@ -416,12 +418,21 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true",
                         help=f"populations {QUICK['populations']}, {QUICK['steps']} steps, "
                              "no generation, arm or agreement rows")
+    parser.add_argument("--gymnasium", action="store_true",
+                        help="also the gymnasium task's stepping overhead over the raw vector env "
+                             "(neuroevo.benchmarks.gymnasium) at the first population")
     args = parser.parse_args(argv)
     if args.quick:
         args.populations, args.steps, args.no_generation = QUICK["populations"], QUICK["steps"], True
     result = run(args.populations, args.steps, with_generation=not args.no_generation)
+    if args.gymnasium:
+        from neuroevo.benchmarks import gymnasium
+
+        result["gymnasium"] = [gymnasium.overhead(env_id, args.populations[0]) for env_id in gymnasium.ENVS]
     result["wall_s"] = time.perf_counter() - started
     print(table(result))
+    if args.gymnasium:
+        print(gymnasium.table(result["gymnasium"]))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return result
