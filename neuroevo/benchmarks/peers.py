@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from neuroevo.analysis.studies import quartiles
 from neuroevo.recipe import RECIPES, load_recipe
 from neuroevo.run import Run, resolve
 from neuroevo.study import parse_seeds
@@ -109,10 +110,6 @@ def evotorch_run(env_id, seed):
     return solved, time.perf_counter() - begun
 
 
-def quartiles(values):
-    return [float(v) for v in np.percentile(values, [50, 25, 75])] if values else None
-
-
 def compare(env_ids, seeds, methods=METHODS):
     """One row per env and method: the runs, solved count, episodes to success and wall times."""
     rows = []
@@ -120,10 +117,12 @@ def compare(env_ids, seeds, methods=METHODS):
         for method in methods:
             runs = [evotorch_run(env_id, seed) if method.startswith("EvoTorch") else neuroevo_run(env_id, method, seed)
                     for seed in seeds]
-            solved = [episodes for episodes, _ in runs if episodes is not None]
-            rows.append({"env": env_id, "method": method, "seeds": list(seeds), "episodes": [r[0] for r in runs],
-                         "wall_s": [r[1] for r in runs], "solved": len(solved),
-                         "episodes_to_success": quartiles(solved), "median_wall_s": float(np.median([r[1] for r in runs]))})
+            episodes, wall_s = [r[0] for r in runs], [r[1] for r in runs]
+            solved = [e for e in episodes if e is not None]
+            rows.append({"env": env_id, "method": method, "seeds": list(seeds), "episodes": episodes,
+                         "wall_s": wall_s, "solved": len(solved),
+                         "episodes_to_success": [float(q) for q in quartiles(solved)] if solved else None,
+                         "median_wall_s": float(np.median(wall_s))})
             print(table(rows[-1:], header=not rows[:-1]), flush=True)
     return rows
 
@@ -132,8 +131,8 @@ def table(rows, header=True):
     lines = ["| env | method | solved | episodes to success, median [q25, q75] | median wall s a run |",
              "| --- | --- | --- | --- | --- |"] if header else []
     for r in rows:
-        q = r["episodes_to_success"]
-        episodes = f"{q[0]:,.0f} [{q[1]:,.0f}, {q[2]:,.0f}]" if q else "none solved"
+        q = r["episodes_to_success"]  # q25, median, q75
+        episodes = f"{q[1]:,.0f} [{q[0]:,.0f}, {q[2]:,.0f}]" if q else "none solved"
         lines.append(f"| {r['env']} | {r['method']} | {r['solved']}/{len(r['seeds'])} | {episodes} | {r['median_wall_s']:.1f} |")
     return "\n".join(lines)
 
