@@ -44,7 +44,8 @@ P = 100: 19.1 (the previous engine, 5 steps a Python call, no graph pass: 6.2); 
 113 (76). Steps per iteration 1 / 2 / 5: 7.2 / 13.5 / 19.1 at P = 100 and 75 / 99 / 113 at
 P = 10,000, with first compiles of 10 / 15 / 31 s. A while_loop compiled for any size instead
 of the exact one: 13.4 and 83. Without the graph pass, the plant's own step compiled as written
-ran at 4.5 and 23. First call of a kernel: 30 to 45 s cold, 5 s from the disk cache.
+ran at 4.5 and 23. First call of the single pole's kernel at P = 100: 27.6 s cold, 3.5 s
+from the disk cache (2.1 s of it dynamo's trace).
 
 Agreement with the eager path: the same operations in the same order, but compiled code
 computes sin, cos and exp with other routines than eager torch, and the network's activation as
@@ -234,7 +235,12 @@ class _Kernel:
         # while_loop graphs are left out of inductor's on-disk graph cache unless marked; the
         # cache key hashes the loop's subgraphs, so a changed plant or controller is a new key
         options = {"post_grad_custom_pre_pass": SplitColumns(), "unsafe_marked_cacheable_functions":
-                   {"torch.ops.higher_order.while_loop": torch.__version__}}
+                   {"torch.ops.higher_order.while_loop": torch.__version__},
+                   # inductor tests every SIMD set the CPU reports by building and loading a
+                   # probe library: 7.5 s with an empty cache, 1.2 s in every later process.
+                   # Trust the CPU's flags; a compiler that cannot target them fails the
+                   # compile, and the eager fallback runs
+                   "cpp.vec_isa_ok": True}
         if size < self.SMALL:
             options["cpp.threads"] = 1
         self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
