@@ -37,8 +37,7 @@ PROBES = {
     "06_memory": (
         "{'runs': str(RUNS), 'seeds': [r['summary']['seed'] for r in runs],"
         " 'shapes': [list(a.shape) for a in (states, memory, observed, *estimates.values())],"
-        " 'r2': [len(r2_memory), len(r2_inputs)], 'grid': list(grid.shape), 'balanced': int(grid.sum()),"
-        " 'score': score}"),
+        " 'r2': [len(r2_memory), len(r2_inputs)], 'grid': list(grid.shape)}"),
 }
 
 
@@ -122,11 +121,10 @@ def test_gymnasium_notebook_evolves_by_hand_and_from_the_recipe_and_replays(monk
 def test_memory_notebook_reads_the_memory_and_maps_the_625_states(monkeypatch):
     """At the small budget the champion is barely trained, so only the structure is asserted:
     a 1,000-action trajectory with the 2 units' memory and 3 observed inputs, held-out estimates
-    of the 3 velocities for the second half from both readouts, and the map of the 625 states,
-    whose count is the generalization score."""
+    of the 3 velocities for the second half from both readouts, and the map of the 625 states
+    (that its count is the generalization score: tests/test_analysis.py)."""
     cells, probe = execute("06_memory", monkeypatch)
     assert probe["seeds"] == [0]
     assert probe["shapes"] == [[1001, 6], [1001, 3], [1001, 3], [501, 3], [501, 3]]  # 3 units of memory
     assert probe["r2"] == [3, 3] and probe["grid"] == [25, 25]
-    assert probe["balanced"] == probe["score"]
     assert images(cells) >= 2
