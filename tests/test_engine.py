@@ -1,8 +1,8 @@
 """neuroevo.rollouts.engine: the compiled rollouts against the plain eager path.
 
 Compiling a kernel takes seconds with a warm torch cache and tens of seconds without one, so
-the compiled path is checked on small kernels (3 hidden units, 2 steps an iteration) and few
-of them: the single pole in float32 (agreement, compaction, early exit: its static and its
+the compiled path is checked on small kernels (3 hidden units, 2 steps an iteration, 1 where
+the test is not about the iteration's end) and few of them: the single pole in float32 (agreement, compaction, early exit: its static and its
 dynamic-size compile), the double pole in float64, the two-link arm in float32, and a plant
 that only this file defines. The suite runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so
 these tests ask for the compiler with `compile=True`.
@@ -95,13 +95,14 @@ def test_a_row_does_not_depend_on_the_rest_of_its_batch():
     plant = SinglePole()
     network = BatchedMLP(4, 3, 1, output_scale=10.0)
     generator = torch.Generator().manual_seed(1)
-    genomes = torch.rand(128, network.n_weights, generator=generator) * 20 - 10
-    state0 = (torch.rand(128, 4, generator=generator) - 0.5) * 0.2
+    genomes = torch.rand(64, network.n_weights, generator=generator) * 20 - 10
+    state0 = (torch.rand(64, 4, generator=generator) - 0.5) * 0.2
+    # compacted as a batch of 512 rows or more would be: the kernels of the agreement test above
     together = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, return_state=True,
-                                  **SMALL)
-    for rows in (slice(0, 64), slice(64, 128)):
+                                  shrink=0.5, **SMALL)
+    for rows in (slice(0, 32), slice(32, 64)):  # each padded to the 64 rows compiled
         alone = balance_steps_fast(plant, network, genomes[rows], state0[rows], MAX_STEPS,
-                                   return_state=True, **SMALL)
+                                   return_state=True, shrink=0.5, **SMALL)
         assert torch.equal(alone[0], together[0][rows])
         assert torch.equal(alone[1], together[1][rows])
 
@@ -152,8 +153,8 @@ def test_a_plant_defined_outside_the_package_gets_the_compiled_path(integrator):
     state0 = (torch.rand(48, 4, generator=generator, dtype=torch.float64) - 0.5) * 0.2
     ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
     stats = RolloutStats()
-    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS,
-                                      return_state=True, stats=stats, **SMALL)
+    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, compile=True,
+                                      steps_per_call=1, return_state=True, stats=stats)
     assert stats.compiled and torch.equal(steps, ref_steps)
     assert len(set(steps.tolist())) > 10
     torch.testing.assert_close(state, ref_state, **tolerance(torch.float64))

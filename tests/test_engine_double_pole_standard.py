@@ -17,7 +17,8 @@ STANDARD = dict(mu_c=0.0005, mu_p=0.000002, substeps=2, angle_limit=math.radians
 def test_compiled_rollout_equals_the_eager_one_on_moderate_weights():
     """Weights uniform in [-1, 1] (moderate gains: the closed loop does not amplify
     round-off), random start states, float64: identical failure steps, states within
-    round-off. A small kernel (3 hidden units, 2 actions a call) so that it compiles fast."""
+    round-off. A small kernel (3 hidden units, 1 action a call: 2 RK4 steps, 8 derivative
+    evaluations) so that it compiles fast."""
     plant = DoublePole(integrator="rk4", **STANDARD)
     network = BatchedMLP(6, 3, 1, output_scale=10.0)
     generator = torch.Generator().manual_seed(0)
@@ -25,7 +26,7 @@ def test_compiled_rollout_equals_the_eager_one_on_moderate_weights():
     state0 = (torch.rand(64, 6, generator=generator, dtype=torch.float64) - 0.5) * 0.2
     expected = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, 1499)
     stats = RolloutStats()
-    steps, state = balance_steps_fast(plant, network, genomes, state0, 1499, steps_per_call=2,
+    steps, state = balance_steps_fast(plant, network, genomes, state0, 1499, steps_per_call=1,
                                       compile=True, shrink=0.0, return_state=True, stats=stats)
     assert stats.compiled and torch.equal(steps, expected)
     assert len(set(steps.tolist())) > 15  # failure times spread out
