@@ -136,8 +136,7 @@ def test_the_table_command_runs_on_a_tiny_budget(tmp_path, monkeypatch):
     for row in rows:
         assert row["seeds"] == [0] and row["runs"] == 1 and 0 <= row["success_rate"] <= 1
         assert row["generalization"] == [7] and row["budget_evaluations"] == 2 * 8
-        robust = row["optimizer"] == "CMA-ES (native)"  # the only row whose recipe has the robust test
-        assert (row["passed_only_the_literature_test"] is not None) == robust
+        assert row["passed_only_the_literature_test"] in (0, 1)  # every cart-pole recipe is robust
     assert scored == [(61,)] * 4 + [(6,)]  # one solution a run: the single pole's 61 weights, the linear 6
     assert "Heidrich-Meisner" in (out / "table.md").read_text()
     only = references.main(["--seeds", "0", "--out", str(tmp_path / "only"), "--tiny", "--only", "Markov",
