@@ -2,9 +2,9 @@
 
 Compiling a kernel takes seconds with a warm torch cache and tens of seconds without one, so
 the compiled path is checked on small kernels (3 hidden units, 2 steps an iteration, 1 where
-the test is not about the iteration's end) and few of them: the single pole in float32 (agreement, compaction, early exit: its static and its
-dynamic-size compile), the double pole in float64, the two-link arm in float32, and a plant
-that only this file defines. The suite runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so
+the test is not about the iteration's end) and few of them: the single pole in float32
+(agreement, compaction, early exit: its static and its dynamic-size compile), the double pole
+in float64, the two-link arm in float32, and a plant that only this file defines. The suite runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so
 these tests ask for the compiler with `compile=True`.
 """
 import json

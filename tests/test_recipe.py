@@ -40,8 +40,8 @@ def test_every_shipped_recipe_resolves_and_round_trips():
 def test_every_shipped_cart_pole_recipe_has_the_robust_success_test():
     """A success must not rest on the rounding of one trajectory (docs/design.md): every
     cart-pole recipe asks for perturbed starts, none wider than 1e-6 rad."""
-    cart_poles = [resolve(load_recipe(path)).task for path in RECIPES
-                  if load_recipe(path)["task"]["name"] == "cart_pole"]
+    recipes = [load_recipe(path) for path in RECIPES]
+    cart_poles = [resolve(recipe).task for recipe in recipes if recipe["task"]["name"] == "cart_pole"]
     assert len(cart_poles) >= 10
     for task in cart_poles:
         assert task.robust_starts >= 4 and 0 < task.robust_perturbation <= 1e-6
