@@ -55,9 +55,14 @@ def changed_keys(old, new):
 
 
 def save(payload, path):
-    """Write ``payload`` to ``path`` atomically: a kill mid-write leaves the previous file."""
+    """Write ``payload`` (a ``str`` as text, else by ``torch.save``) to ``path`` atomically: a
+    kill mid-write leaves the previous file, and a reader (another rank resuming the run) sees
+    the previous file or the new one, never a part of it."""
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
+    if isinstance(payload, str):
+        tmp.write_text(payload)
+    else:
+        torch.save(payload, tmp)
     os.replace(tmp, path)
 
 

@@ -165,10 +165,8 @@ def _main(args):
                 print(format_table(table, f"{args.recipe}, {len(args.seeds)} seeds"))
                 print(f"study folder: {args.out}")
             return 0
-        if args.resume is not None:
-            run = Run.resume(args.resume, args.set)
-        else:
-            run = Run.start(args.recipe, args.out, args.seed, args.set)
+        run = distributed.agreed(lambda: Run.resume(args.resume, args.set) if args.resume is not None
+                                 else Run.start(args.recipe, args.out, args.seed, args.set), "starting the run")
         summary = run.run(progress=not args.quiet)
     except InputError as error:
         return refuse(error)

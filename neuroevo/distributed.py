@@ -17,7 +17,9 @@ and writes the study's table.
 
 A rank whose work raises still joins the collective with its error flag set, so every rank
 learns of it, raises ``RankFailure`` naming the rank and the error, and nothing more is
-written (the last checkpoint stays as it was).
+written (the last checkpoint stays as it was). The same holds for the start of a run (reading
+the recipe and the checkpoint: `agreed`, in the command line): a rank that cannot
+start stops every rank, where it would leave the others waiting in a collective it never joins.
 
 The backend is gloo for CPU tensors and, where CUDA is available, nccl for CUDA ones
 (``"cpu:gloo,cuda:nccl"``): each collective runs on the device its tensor lives on.
@@ -28,7 +30,7 @@ import os
 import torch
 import torch.distributed as dist
 
-from neuroevo.recipe import RecipeError
+from neuroevo.recipe import InputError, RecipeError
 
 
 class RankFailure(RuntimeError):
@@ -75,9 +77,12 @@ def _describe(error):
 
 
 def _raise_failures(errors, what, cause):
-    """``RankFailure`` naming every rank whose entry of ``errors`` is not None."""
+    """``RankFailure`` naming every rank whose entry of ``errors`` is not None; on a rank whose
+    own error ``cause`` is a bad input, that error (refused as in one process)."""
     failed = [f"rank {rank} of {len(errors)} failed {what}: {error}"
               for rank, error in enumerate(errors) if error is not None]
+    if isinstance(cause, InputError):
+        raise cause
     if failed:
         raise RankFailure("; ".join(failed)) from cause
 
@@ -125,18 +130,28 @@ def sharded_fitness(fitness, population, what="evaluating"):
     return table[:, :-2].flatten()[:len(population)]
 
 
-def gather_results(work, what="working"):
-    """``work()`` on every rank and the list of their results, rank by rank, on every rank;
-    ``RankFailure`` on every rank if any rank's ``work`` raised. In one process: ``[work()]``."""
+def agreed(work, what="working"):
+    """``work()`` on every rank, and its result on this rank once every rank has finished it;
+    ``RankFailure`` on every rank if any rank's ``work`` raised (see `_raise_failures`). In one
+    process: ``work()``."""
     rank, ranks = world()
     if ranks == 1:
-        return [work()]
+        return work()
     result, error = None, None
     try:
         result = work()
     except Exception as raised:  # any failure: the other ranks must hear of it, not hang
         error = raised
-    outcomes = [None] * ranks
-    dist.all_gather_object(outcomes, (result, _describe(error)))
-    _raise_failures([message for _, message in outcomes], what, error)
-    return [result for result, _ in outcomes]
+    errors = [None] * ranks
+    dist.all_gather_object(errors, _describe(error))
+    _raise_failures(errors, what, error)
+    return result
+
+
+def gather_results(work, what="working"):
+    """`agreed` ``work()``, and the list of every rank's result, rank by rank, on every rank."""
+    result, (rank, ranks) = agreed(work, what), world()
+    results = [result] * ranks
+    if ranks > 1:
+        dist.all_gather_object(results, result)
+    return results

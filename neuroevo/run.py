@@ -223,7 +223,7 @@ class Run:
         run = cls(setup, folder, seed, shard=shard)
         if run.writes:
             folder.mkdir(parents=True, exist_ok=True)
-            (folder / "recipe.toml").write_text(dump_recipe(run.setup.recipe))
+            checkpoints.save(dump_recipe(run.setup.recipe), folder / "recipe.toml")
         return run
 
     @classmethod
@@ -250,7 +250,7 @@ class Run:
         checkpoint = checkpoints.load(folder / "checkpoint.pt", setup.recipe, shape, dtype)
         run = cls(setup, folder, checkpoint["seed"], checkpoint, shard)
         if run.writes:  # the budget it now has, for the next resume
-            (folder / "recipe.toml").write_text(dump_recipe(setup.recipe))
+            checkpoints.save(dump_recipe(setup.recipe), folder / "recipe.toml")
         return run
 
     def evaluate(self, fitness=None):

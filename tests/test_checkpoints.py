@@ -281,6 +281,26 @@ def test_a_run_killed_anywhere_resumes_bit_identically(kill, uninterrupted, tmp_
     assert {**summary, "wall_time_s": 0} == {**expected_summary, "wall_time_s": 0}
 
 
+def test_a_kill_while_a_resume_rewrites_the_recipe_leaves_the_old_one(uninterrupted, tmp_path, monkeypatch):
+    """A resume writes the budget it now has to recipe.toml; dying half-way through that write
+    (or a second rank reading the file then, under torchrun) must still find a whole recipe."""
+    folder = tmp_path / "run"
+    Run.start(KILL_RECIPE, folder, seed=3, overrides=[*KILL_BUDGET, "run.generations=6"]).run(progress=False)
+    before = (folder / "recipe.toml").read_text()
+    write_text = Path.write_text
+
+    def dies(path, text):
+        write_text(path, text[:len(text) // 2])
+        raise Killed
+    with monkeypatch.context() as patch:
+        patch.setattr(Path, "write_text", dies)
+        with pytest.raises(Killed):
+            Run.resume(folder, ["run.generations=9"])
+    assert (folder / "recipe.toml").read_text() == before
+    assert cli.main(["run", "--resume", str(folder), "--set", "run.generations=9", "--quiet"]) == 0
+    assert torch.equal(good(folder)["population"], uninterrupted[1]["population"])
+
+
 def test_a_study_resumes_its_seeds_only_with_its_own_recipe(tmp_path, capsys):
     recipe, out = RECIPES / "sysid_mga.toml", tmp_path / "study"
     budget = ["--set", "population.size=10", "--set", "run.checkpoint_every=1"]

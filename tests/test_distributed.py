@@ -67,6 +67,29 @@ def test_ranks_whose_populations_differ_stop(monkeypatch):
         sharded_fitness(lambda p: p.sum(1), torch.ones(6, 2), "in generation 4")
 
 
+@pytest.mark.parametrize("failing_rank", [None, 0, 1])
+def test_a_rank_that_cannot_start_stops_every_rank(failing_rank, monkeypatch):
+    """Rank 0 of a faked pair: every rank learns that one could not start (it would otherwise
+    wait for that rank in the run's first collective); the rank with the bad input refuses it
+    as one process would."""
+    def all_gather_object(out, mine):
+        out[:] = [mine, "CheckpointError: not a checkpoint" if failing_rank == 1 else mine]
+    monkeypatch.setattr(distributed, "world", lambda: (0, 2))
+    monkeypatch.setattr(distributed.dist, "all_gather_object", all_gather_object)
+
+    def start():
+        if failing_rank == 0:
+            raise RecipeError("task.name is required")
+        return "run"
+    if failing_rank is None:
+        assert distributed.agreed(start, "starting the run") == "run"
+        return
+    expected = {0: (RecipeError, "task.name is required"),
+                1: (RankFailure, "rank 1 of 2 failed starting the run: CheckpointError: not a checkpoint")}
+    with pytest.raises(expected[failing_rank][0], match=expected[failing_rank][1]):
+        distributed.agreed(start, "starting the run")
+
+
 def test_an_optimizer_that_needs_the_gradient_is_refused_under_sharding():
     population = torch.zeros(4, 3, requires_grad=True)
     with pytest.raises(RecipeError, match="needs the gradient of the fitness"):
