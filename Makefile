@@ -16,14 +16,18 @@ setup: $(BIN)/neuroevo
 run: setup
 	$(BIN)/neuroevo run recipes/single_pole.toml
 
-# -n auto: one pytest worker per core (pytest-xdist).
+# -n auto: one pytest worker per core (pytest-xdist); worksteal: a worker that runs out of tests
+# takes some of the other's, so neither waits idle at the end (tests/conftest.py puts the slow
+# tests first).
+PYTEST := $(BIN)/python -m pytest -q -n auto --dist worksteal
+
 test: setup
-	$(BIN)/python -m pytest -q -n auto
+	$(PYTEST)
 
 # Without the slow tests (compiles, notebooks, torchrun launches, the wheel build): for working
 # on the code. `make test`, which CI runs, runs them all.
 test-fast: setup
-	$(BIN)/python -m pytest -q -n auto -m "not slow"
+	$(PYTEST) -m "not slow"
 
 # Every notebook at full budget, outputs written in place (each runs from notebooks/).
 notebooks: setup

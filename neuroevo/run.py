@@ -25,7 +25,6 @@ import re
 import time
 from pathlib import Path
 
-import matplotlib.image
 import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
@@ -352,6 +351,8 @@ class Run:
         return self.best["fitness"] == 0
 
     def draw_figures(self, writer):
+        import matplotlib.image  # here, as in neuroevo.analysis.plots
+
         genome = self.best["genome"]
         figures = {"fitness": fitness_curve(self.history), **self.setup.task.figures(genome, self.history)}
         (self.folder / "figures").mkdir(exist_ok=True)

@@ -62,3 +62,9 @@ def kill_in_generation(monkeypatch):
         die_in_evaluation(run, n, monkeypatch)
         return Killed
     return kill
+
+
+def pytest_collection_modifyitems(items):
+    """The slow tests first: the workers (pytest-xdist) then share out the short ones at the
+    end instead of one waiting for the other's last notebook or launch."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

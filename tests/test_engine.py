@@ -311,6 +311,8 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     monkeypatch.setenv(engine.COMPILE_ENV, "0")  # the benchmark's mechanics, not the compiler
     monkeypatch.setattr(rollouts, "MIN_REPS", 1)
     monkeypatch.setattr(rollouts, "MIN_TOTAL_S", 0.0)
+    # the profiler's memory records cost 0.5 s a row: tested on its own below
+    monkeypatch.setattr(rollouts, "torch_peak_bytes", lambda run: (run(), 2**20)[1])
     out = tmp_path / "rollouts.json"
     rollouts.main(["--populations", "16", "--steps", "20", "--gymnasium", "--json", str(out)])
     printed = capsys.readouterr().out
@@ -324,7 +326,7 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     double = next(r for r in result["ratios"] if r["plant"] == "DoublePole" and r["dtype"] == "float64")
     assert double["engine_over_single_pole"] > 0 and double["engine_over_float32"] > 0
     for row in result["rows"]:
-        assert row["steps_per_s"] > 0 and row["peak_mb"] >= 0 and row["population"] == 16
+        assert row["steps_per_s"] > 0 and 1 <= row["peak_mb"] < 2 and row["population"] == 16
     assert {"engine_s", "eager_s", "best_steps", "mean_steps"} <= set(result["generation"])
     assert result["generation"]["best_steps"] == result["generation"]["best_steps_eager"]
     assert {a["recipe"] for a in result["arms"]} == {"arm1_mga.toml", "arm2_mga.toml"}
@@ -335,6 +337,20 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     assert set(gym) == {"CartPole-v1", "Acrobot-v1", "Pendulum-v1", "LunarLander-v3"}
     assert all(r["population"] == 16 and r["task_copy_steps_per_s"] > 0 for r in gym.values())
     assert "| Pendulum-v1 | 16 |" in printed
+
+
+def test_the_benchmarks_peak_memory_counts_what_a_run_holds_at_once():
+    """Two 4 MiB tensors alive together, then one 8 MiB after the first is freed: 12 MiB at
+    the peak, whatever was allocated before the run."""
+    held = torch.ones(2**20)
+
+    def run():
+        first, second = torch.ones(2**20), torch.ones(2**20)  # 4 MiB each (float32)
+        del first
+        third = torch.ones(2**21)
+        return second, third
+    assert rollouts.torch_peak_bytes(run) == 12 * 2**20
+    assert held.sum() == 2**20
 
 
 @pytest.mark.parametrize("task_name, settings", [("cart_pole", dict(max_steps=300)),

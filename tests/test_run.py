@@ -47,7 +47,7 @@ def test_the_single_pole_recipe_solves_the_paper_task_quickly(tmp_path):
     100,000 steps from theta = 0.1 rad (seed 0 solves it at generation 6 in about a minute;
     here the budget is cut to 10,000 steps to keep the suite fast)."""
     run = Run.start(RECIPES / "single_pole.toml", tmp_path / "sp", seed=0,
-                    overrides=["task.max_steps=10000", "task.figure_steps=10", "run.generations=30"])
+                    overrides=["task.max_steps=10000", "run.figures=false", "run.generations=30"])
     summary = run.run(progress=False)
     assert summary["success_generation"] is not None and summary["balance_steps"] == 10000
     assert summary["generations"] == summary["success_generation"] + 1  # stopped on success

@@ -1,12 +1,15 @@
 """Figures as ``matplotlib.figure.Figure`` objects (no pyplot state), saved as PNG and sent
 to TensorBoard by the run."""
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
+
+# matplotlib is imported where a figure is drawn: importing it costs 0.5 s, which every process
+# importing the tasks would pay (a refused recipe, a torchrun rank, a run with figures off)
 
 
 def panels(x, rows, *, xlabel, title=None):
     """One axis per entry of ``rows``: ``(ylabel, [(label, values, style), ...])``, sharing ``x``."""
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(7, 2.2 * len(rows)), layout="constrained")
     axes = fig.subplots(len(rows), 1, sharex=True, squeeze=False)[:, 0]
     for ax, (ylabel, lines) in zip(axes, rows):
@@ -27,6 +30,8 @@ def pixels(figure, dpi=100):
     writes these to its PNG file and to TensorBoard; ``savefig`` and TensorBoard's
     ``add_figure`` would each draw the figure again (with the constrained layout, most of a
     run's closing second)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     figure.set_dpi(dpi)
     canvas = FigureCanvasAgg(figure)
     canvas.draw()
