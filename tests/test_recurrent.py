@@ -358,7 +358,9 @@ def test_recurrent_seeds_run_together_end_exactly_as_each_seed_alone(tmp_path, s
 
 # --- the compiled engine (slow: compiles) -----------------------------------------------------
 
-SMALL = dict(steps_per_call=2, compile=True)
+# one step a loop iteration: the smallest kernels (the iterations' step accounting is tested
+# with two steps in tests/test_engine.py, on the same loop)
+SMALL = dict(steps_per_call=1, compile=True)
 
 
 def double_pole_population(size=64):
