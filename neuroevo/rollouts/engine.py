@@ -240,7 +240,12 @@ class _Kernel:
                    # probe library: 7.5 s with an empty cache, 1.2 s in every later process.
                    # Trust the CPU's flags; a compiler that cannot target them fails the
                    # compile, and the eager fallback runs
-                   "cpp.vec_isa_ok": True}
+                   "cpp.vec_isa_ok": True,
+                   # the loop runs in inductor's Python wrapper, which checks the size, stride
+                   # and alignment of every loop-carried tensor each iteration: at P = 100 a
+                   # fifth of the time (13.7-15.3 M steps/s with the checks, 18.0 without). The
+                   # engine makes those tensors itself, and dynamo's guards check its inputs
+                   "size_asserts": False, "alignment_asserts": False, "scalar_asserts": False}
         if size < self.SMALL:
             options["cpp.threads"] = 1
         self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
