@@ -313,8 +313,9 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     monkeypatch.setattr(rollouts, "MIN_TOTAL_S", 0.0)
     # the profiler's memory records cost 0.5 s a row: tested on its own below
     monkeypatch.setattr(rollouts, "torch_peak_bytes", lambda run: (run(), 2**20)[1])
+    monkeypatch.setattr(rollouts, "REFERENCE_BUDGET", 16 * 50)  # the references: 50 of 60 steps
     out = tmp_path / "rollouts.json"
-    rollouts.main(["--populations", "16", "--steps", "20", "--gymnasium", "--json", str(out)])
+    rollouts.main(["--populations", "16", "--steps", "60", "--gymnasium", "--json", str(out)])
     printed = capsys.readouterr().out
     result = json.loads(out.read_text())
     assert {"machine", "steps", "populations", "compiled", "rows", "ratios", "first_call_s",
@@ -327,6 +328,8 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
     assert double["engine_over_single_pole"] > 0 and double["engine_over_float32"] > 0
     for row in result["rows"]:
         assert row["steps_per_s"] > 0 and 1 <= row["peak_mb"] < 2 and row["population"] == 16
+        assert row["steps"] == (60 if row["method"] == "engine" else 50)
+        assert row["steps_per_s"] == pytest.approx(16 * row["steps"] / row["seconds"])
     assert {"engine_s", "eager_s", "best_steps", "mean_steps"} <= set(result["generation"])
     assert result["generation"]["best_steps"] == result["generation"]["best_steps_eager"]
     assert {a["recipe"] for a in result["arms"]} == {"arm1_mga.toml", "arm2_mga.toml"}

@@ -28,7 +28,10 @@ advanced one step being one individual-step. So that every figure is real work, 
 fails: the plants get a track limit of 1e9 m and an angle limit of 1e6 rad (Gymnasium's
 thresholds are set alike, and its episode limit beyond the horizon), each run goes the full
 `--steps` horizon, the engine does not compact its batch (`shrink=0`), and the engine's
-counts are checked to equal the horizon for every individual. Each figure is the best of
+counts are checked to equal the horizon for every individual. A step costs the eager and
+Gymnasium references the same whatever the horizon, so at large P they run a shorter one (at
+most ``REFERENCE_BUDGET`` = 2e7 individual-steps a run: 200 steps at P = 100,000; the row's
+``steps``) and the engine the whole ``--steps``. Each figure is the best of
 repeated runs (at least 3, and at least 0.5 s in all), after one warm-up run that also
 compiles; the first-call (compile) time of the engine is reported apart.
 
@@ -55,7 +58,7 @@ engine's compile is not in it), and reports the balance steps the population rea
 
 JSON (``--json``): {"machine": {... "load_average"}, "steps": N, "populations": [...],
 "compiled": bool, "wall_s",
-"rows": [{"plant", "population", "dtype", "method", "steps_per_s", "peak_mb", "seconds"}...],
+"rows": [{"plant", "population", "dtype", "method", "steps", "steps_per_s", "peak_mb", "seconds"}...],
 "ratios": [{"plant", "population", "dtype", "engine_over_eager", "engine_over_gymnasium",
 "engine_over_single_pole", "engine_over_float32"}...],
 "first_call_s": {plant: seconds}, "generation": {"engine_s", "eager_s", "first_call_s",
@@ -127,6 +130,7 @@ def population(plant, size, *, seed=0, dtype=torch.float32, angle=0.1):
 
 
 MIN_REPS, MIN_TOTAL_S = 3, 0.5  # each figure: the best of at least 3 runs and 0.5 s
+REFERENCE_BUDGET = 20_000_000  # individual-steps in one timed eager or Gymnasium run, at most
 
 
 def best_time(run):
@@ -186,18 +190,22 @@ def measure(plant_name, size, steps, notes, dtype="float32"):
     plant = cls(**NO_FAIL)
     network, genomes, state0 = population(plant, size, angle=angle, dtype=DTYPES[dtype])
     memory_steps = min(steps, 50)
+    # the references' cost a step does not change with the horizon (nobody fails): at large P
+    # they run a shorter one, at most REFERENCE_BUDGET individual-steps a timed run
+    horizon = {"engine": steps, "eager": min(steps, max(50, REFERENCE_BUDGET // size))}
+    horizon["gymnasium"] = horizon["eager"]
 
     def engine(n=steps):
         counts = balance_steps_fast(plant, network, genomes, state0, n, shrink=0)
         if not bool((counts == n).all()):
             raise RuntimeError("an individual failed: the throughput run must not fail")
 
-    def eager(n=steps):
+    def eager(n=horizon["eager"]):
         balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, n)
 
     runners = {"engine": engine, "eager": eager}
     if plant_name == "SinglePole" and dtype == "float32":
-        gym = gymnasium_runner(network, genomes, steps)
+        gym = gymnasium_runner(network, genomes, horizon["gymnasium"])
         gym_memory = gymnasium_runner(network, genomes, memory_steps)
         if gym is None:
             notes.add("gymnasium is not installed: its rows are skipped")
@@ -218,8 +226,8 @@ def measure(plant_name, size, steps, notes, dtype="float32"):
         else:
             peak = torch_peak_bytes(lambda: run(memory_steps))
         rows.append({"plant": plant_name, "population": size, "dtype": dtype, "method": method,
-                     "steps_per_s": size * steps / seconds, "peak_mb": peak / 2**20,
-                     "seconds": seconds})
+                     "steps": horizon[method], "steps_per_s": size * horizon[method] / seconds,
+                     "peak_mb": peak / 2**20, "seconds": seconds})
     return rows, first_call
 
 
