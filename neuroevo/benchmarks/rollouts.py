@@ -395,21 +395,28 @@ def run(populations, steps, *, with_generation=True, progress=True):
     balance_steps_fast(plant, *population(plant, 16), 1, stats=probe)
     if not probe.compiled:
         notes.add("the engine ran its eager fallback (NEUROEVO_COMPILE=0 or compile failed)")
-    rows, first_call = [], {}
-    for plant_name, size, dtype in tqdm(cells(populations), desc="neuroevo bench", unit="cell",
-                                        disable=not progress):
+    rows, first_call, extra = [], {}, {}
+    todo = cells(populations)
+    bar = tqdm(total=len(todo) + 3 * with_generation, desc="neuroevo bench", unit="row", disable=not progress)
+    for plant_name, size, dtype in todo:
+        bar.set_postfix_str(f"{plant_name} {dtype} P={size}")
         new_rows, first = measure(plant_name, size, steps, notes, dtype)
         rows += new_rows
         first_call[f"{plant_name} {dtype}"] = max(first_call.get(f"{plant_name} {dtype}", 0.0), first)
+        bar.update()
+    for name, measure_rows in (("generation", generation), ("arms", arms), ("agreement", agreement)):
+        extra[name] = None
+        if with_generation:
+            bar.set_postfix_str(name)
+            extra[name] = measure_rows()
+            bar.update()
+    bar.close()
     result = {
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "torch": torch.__version__, "load_average": os.getloadavg()},
         "steps": steps, "populations": list(populations), "compiled": probe.compiled and compiled,
-        "rows": rows, "ratios": ratios(rows), "first_call_s": first_call,
-        "generation": generation() if with_generation else None,
-        "arms": arms() if with_generation else None,
-        "agreement": agreement() if with_generation else None,
+        "rows": rows, "ratios": ratios(rows), "first_call_s": first_call, **extra,
         "notes": sorted(notes),
     }
     return result
