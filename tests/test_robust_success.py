@@ -61,3 +61,19 @@ def test_the_float32_champion_that_passed_by_rounding_luck_is_refused():
     for dtype, move in (("float32", 5e-7), ("float64", 1e-6)):
         robust = CartPoleTask(**dict(settings, dtype=dtype, robust_starts=1, robust_perturbation=move))
         assert not robust.solved(genome.to(robust.torch_dtype), literature)
+
+
+def test_the_summary_takes_the_steps_the_success_test_saw_and_they_are_a_fresh_rollouts(monkeypatch):
+    """The run's summary reports the best genome's steps from the start state; where the
+    success test has seen that genome (its fitness is those steps), no rollout runs again."""
+    settings = dict(poles=1, max_steps=300, robust_starts=2)
+    task = CartPoleTask(**settings)
+    genomes = (torch.rand(24, task.n_genes, generator=torch.Generator().manual_seed(5)) * 2 - 1) * 10
+    fitness = task.fitness(genomes)
+    best = int(fitness.argmax())
+    task.solved(genomes[best], float(fitness[best]))
+    fresh = CartPoleTask(**settings).summary(genomes[best])  # a new task: nothing remembered
+    calls = []
+    monkeypatch.setattr(task, "balance", lambda *args: calls.append(args))
+    assert task.summary(genomes[best]) == fresh == {"balance_steps": int(fitness[best])}
+    assert not calls and 0 < fresh["balance_steps"]

@@ -175,6 +175,8 @@ class CartPoleTask:
         ``robust_starts``, the champion must also pass `passes_robust_test`."""
         if self.fitness_kind == "steps":
             passed = best_fitness >= self.max_steps
+            # that fitness is the steps balanced from the start state: `summary`'s figure
+            self._champion_results.setdefault(_key(genome), {"champion_steps": int(best_fitness)})
         else:
             result = self.champion_test(genome)
             passed = result["champion_steps"] >= self.max_steps and \
@@ -193,7 +195,7 @@ class CartPoleTask:
         when ``robust_starts`` is 0), in one batch; remembered by genome."""
         if self.robust_starts == 0:
             return True
-        key = ("robust", genome.detach().cpu().numpy().tobytes())
+        key = ("robust", _key(genome))
         if key not in self._champion_results:
             state0 = self.initial_state(self.robust_starts)
             state0[:, 2] += torch.tensor(self.robust_offsets(), dtype=state0.dtype)
@@ -207,7 +209,7 @@ class CartPoleTask:
         start state, at most ``max_steps``, and if it balances them all (and the threshold is
         not 0), its generalization score. Remembered by genome, so a surviving elite is not
         tested again."""
-        key = genome.detach().cpu().numpy().tobytes()
+        key = _key(genome)
         if key not in self._champion_results:
             steps = int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])
             result = {"champion_steps": steps}
@@ -233,8 +235,17 @@ class CartPoleTask:
         return {"trajectory": panels(t, rows, xlabel="t (s)", title=title)}
 
     def summary(self, genome):
-        steps = self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)
-        return {"balance_steps": int(steps[0])}
+        """The steps ``genome`` balances from the start state: known from the run where the
+        success test or `champion_test` has seen it (a 100,000-step rollout saved), else run."""
+        known = self._champion_results.get(_key(genome))
+        if known is None:
+            return {"balance_steps": int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])}
+        return {"balance_steps": known["champion_steps"]}
+
+
+def _key(genome):
+    """A genome's bytes: the key of `CartPoleTask`'s remembered results."""
+    return genome.detach().cpu().numpy().tobytes()
 
 
 def damping_fitness(plant, policy, state0, n_steps):
