@@ -378,5 +378,5 @@ class Run:
         # strict JSON: a non-finite figure (a diverged controller's) is null, its key listed
         summary, non_finite = strict_json_values(summary)
         summary["non_finite"], summary["diverged"] = non_finite, self.diverged or bool(non_finite)
-        (self.folder / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        checkpoints.save(json.dumps(summary, indent=2, allow_nan=False) + "\n", self.folder / "summary.json")
         return summary

@@ -281,24 +281,47 @@ def test_a_run_killed_anywhere_resumes_bit_identically(kill, uninterrupted, tmp_
     assert {**summary, "wall_time_s": 0} == {**expected_summary, "wall_time_s": 0}
 
 
+def die_half_way_through_writing(patch, name):
+    """Make ``Path.write_text`` of a file whose name starts with ``name`` (its temporary file
+    included) write half the text and raise `Killed`."""
+    write_text = Path.write_text
+
+    def dies(path, text):
+        if path.name.startswith(name):
+            write_text(path, text[:len(text) // 2])
+            raise Killed
+        return write_text(path, text)
+    patch.setattr(Path, "write_text", dies)
+
+
 def test_a_kill_while_a_resume_rewrites_the_recipe_leaves_the_old_one(uninterrupted, tmp_path, monkeypatch):
     """A resume writes the budget it now has to recipe.toml; dying half-way through that write
     (or a second rank reading the file then, under torchrun) must still find a whole recipe."""
     folder = tmp_path / "run"
     Run.start(KILL_RECIPE, folder, seed=3, overrides=[*KILL_BUDGET, "run.generations=6"]).run(progress=False)
     before = (folder / "recipe.toml").read_text()
-    write_text = Path.write_text
-
-    def dies(path, text):
-        write_text(path, text[:len(text) // 2])
-        raise Killed
     with monkeypatch.context() as patch:
-        patch.setattr(Path, "write_text", dies)
+        die_half_way_through_writing(patch, "recipe.toml")
         with pytest.raises(Killed):
             Run.resume(folder, ["run.generations=9"])
     assert (folder / "recipe.toml").read_text() == before
     assert cli.main(["run", "--resume", str(folder), "--set", "run.generations=9", "--quiet"]) == 0
     assert torch.equal(good(folder)["population"], uninterrupted[1]["population"])
+
+
+def test_a_kill_while_the_summary_is_written_leaves_none_and_the_resume_writes_it(uninterrupted, tmp_path, monkeypatch):
+    """A study takes a seed with a summary.json as finished: a half-written one must not exist."""
+    folder = tmp_path / "run"
+    victim = Run.start(KILL_RECIPE, folder, seed=3, overrides=KILL_BUDGET)
+    with monkeypatch.context() as patch:
+        die_half_way_through_writing(patch, "summary.json")
+        with pytest.raises(Killed):
+            victim.run(progress=False)
+    victim.writer.close()
+    assert not (folder / "summary.json").exists()
+    assert cli.main(["run", "--resume", str(folder), "--quiet"]) == 0
+    summary = json.loads((folder / "summary.json").read_text())
+    assert {**summary, "wall_time_s": 0} == {**uninterrupted[0], "wall_time_s": 0}
 
 
 def test_a_study_resumes_its_seeds_only_with_its_own_recipe(tmp_path, capsys):
