@@ -150,7 +150,7 @@ def agreed(work, what="working"):
 
 def gather_results(work, what="working"):
     """`agreed` ``work()``, and the list of every rank's result, rank by rank, on every rank."""
-    result, (rank, ranks) = agreed(work, what), world()
+    result, ranks = agreed(work, what), world()[1]
     results = [result] * ranks
     if ranks > 1:
         dist.all_gather_object(results, result)

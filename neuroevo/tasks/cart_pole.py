@@ -211,7 +211,7 @@ class CartPoleTask:
         tested again."""
         key = _key(genome)
         if key not in self._champion_results:
-            steps = int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])
+            steps = self._start_steps(genome)
             result = {"champion_steps": steps}
             if steps >= self.max_steps and self.generalization_threshold > 0:
                 result["champion_generalization"] = generalization_score(self, genome)
@@ -238,9 +238,11 @@ class CartPoleTask:
         """The steps ``genome`` balances from the start state: known from the run where the
         success test or `champion_test` has seen it (a 100,000-step rollout saved), else run."""
         known = self._champion_results.get(_key(genome))
-        if known is None:
-            return {"balance_steps": int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])}
-        return {"balance_steps": known["champion_steps"]}
+        return {"balance_steps": self._start_steps(genome) if known is None else known["champion_steps"]}
+
+    def _start_steps(self, genome):
+        """The steps ``genome`` balances from the start state, at most ``max_steps``."""
+        return int(self.balance(genome.unsqueeze(0), self.initial_state(1), self.max_steps)[0])
 
 
 def _key(genome):
