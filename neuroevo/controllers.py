@@ -11,7 +11,7 @@ The compiled rollouts (`neuroevo.rollouts.engine`) call a controller through two
 `kernel_forward(weights, x)` (the outputs for inputs ``x`` of shape ``(P, n_inputs)``);
 `BatchedMLP` writes them as explicit sums, which compile into the plant's loop. A controller
 without them is called as ``controller(genomes, x)`` inside the compiled loop. The plain
-functions `check_sizes`, `check_inputs`, `layer`, `kernel_matrix` and `kernel_unit` are the
+functions `check_sizes`, `check_inputs`, `layer`, `kernel_matrix` and `kernel_layer` are the
 pieces that the recurrent controllers (`neuroevo.recurrent`) share with `BatchedMLP`.
 """
 import torch
@@ -82,16 +82,20 @@ def kernel_matrix(weights, bias):
     return laid_out
 
 
-def kernel_unit(inputs, neg_w, k):
-    """Unit ``k``'s activation f(a) for the (P,) columns ``inputs`` and the negated
-    `kernel_matrix` ``neg_w`` (one row per input, then the bias row) as one explicit sum: the sum
-    is minus the unit's input a, exactly, and feeds eq. (15) as printed, f(a) = 2 / (1 + e^-a) - 1,
-    with `inlined_exp`: equal to ``bipolar_sigmoid`` of `layer` up to round-off, a few units in
-    the last place of 1."""
-    neg_a = inputs[0] * neg_w[0, k]
+def kernel_layer(inputs, neg_w):
+    """A layer's activations f(a), ``(P, units)``, for the (P,) columns ``inputs`` and the
+    negated `kernel_matrix` ``neg_w`` (one row per input, then the bias row): each unit's input
+    is one explicit sum, minus a exactly, fed to eq. (15) as printed, f(a) = 2 / (1 + e^-a) - 1,
+    with `inlined_exp`; equal to ``bipolar_sigmoid`` of `layer` up to round-off, a few units in
+    the last place of 1. Written on the (P, units) block, one op per input rather than one per
+    input and unit (tracing the loop costs time in every process, cache or not); the graph pass
+    of `neuroevo.rollouts.columns` computes it unit by unit again, each unit's sum in the order
+    of its inputs."""
+    rows = neg_w.transpose(1, 2)  # (inputs + 1, P, units): row i holds input i's weights
+    neg_a = inputs[0].unsqueeze(-1) * rows[0]
     for i in range(1, len(inputs)):
-        neg_a = neg_a + inputs[i] * neg_w[i, k]
-    return 2.0 / (1.0 + inlined_exp(neg_w[len(inputs), k] + neg_a)) - 1.0
+        neg_a = neg_a + inputs[i].unsqueeze(-1) * rows[i]
+    return 2.0 / (1.0 + inlined_exp(rows[len(inputs)] + neg_a)) - 1.0
 
 
 class BatchedMLP:
@@ -153,11 +157,10 @@ class BatchedMLP:
 
     def kernel_forward(self, weights: tuple[Tensor, Tensor], x: Tensor) -> Tensor:
         """The outputs ``(P, n_outputs)`` for inputs ``(P, n_inputs)`` as explicit sums over the
-        rows of `kernel_weights` (`kernel_unit`), which compile into one loop with the plant:
+        rows of `kernel_weights` (`kernel_layer`), which compile into one loop with the plant:
         equal to `__call__` (tanh(a / 2) of the batched products) up to round-off."""
         neg_hidden_w, neg_output_w = weights
         xs = x.unbind(-1)
         # without a hidden layer the inputs feed the outputs
-        features = [kernel_unit(xs, neg_hidden_w, j) for j in range(self.n_hidden)] or list(xs)
-        return torch.stack([self.output_scale * kernel_unit(features, neg_output_w, k)
-                            for k in range(self.n_outputs)], -1)
+        features = kernel_layer(xs, neg_hidden_w).unbind(-1) if self.n_hidden else xs
+        return self.output_scale * kernel_layer(features, neg_output_w)

@@ -38,7 +38,7 @@ import torch
 from torch import Tensor, nn
 
 from neuroevo.controllers import BatchedMLP, bipolar_sigmoid, check_inputs, check_sizes, \
-    kernel_matrix, kernel_unit, layer
+    kernel_layer, kernel_matrix, layer
 from neuroevo.recipe import SettingError
 
 
@@ -101,12 +101,12 @@ class _Recurrent:
 
     def kernel_step(self, weights, memory: tuple, x: Tensor) -> tuple[Tensor, tuple]:
         """`step` for inputs ``(P, n_inputs)`` and the memory as ``n_memory`` (P,) columns, as
-        explicit sums over the rows of `kernel_weights` (`kernel_unit`), which compile into one
+        explicit sums over the rows of `kernel_weights` (`kernel_layer`), which compile into one
         loop with the plant: equal to `step` up to round-off. Returns ``(y (P, n_outputs),
         memory columns)``."""
         inputs = list(x.unbind(-1)) + list(memory)
-        h = tuple(kernel_unit(inputs, weights[0], k) for k in range(self.n_memory))
-        return torch.stack(self._kernel_outputs(h, weights[1:]), -1), h
+        h = kernel_layer(inputs, weights[0]).unbind(-1)
+        return self._kernel_outputs(h, weights[1:]), h
 
 
 class BatchedElman(_Recurrent):
@@ -133,7 +133,7 @@ class BatchedElman(_Recurrent):
         return (kernel_matrix(self._w_out(readout), self.bias),)
 
     def _kernel_outputs(self, h, weights):
-        return [self.output_scale * kernel_unit(h, weights[0], k) for k in range(self.n_outputs)]
+        return self.output_scale * kernel_layer(h, weights[0])
 
     def to_module(self, genome):
         """Individual ``genome`` ``(n_weights,)`` as a `RecurrentModule`: a ``torch.nn.RNNCell``
@@ -169,7 +169,7 @@ class BatchedFullyRecurrent(_Recurrent):
         return ()
 
     def _kernel_outputs(self, h, weights):
-        return [self.output_scale * unit for unit in h[:self.n_outputs]]
+        return self.output_scale * torch.stack(h[:self.n_outputs], -1)
 
     def to_module(self, genome):
         """Individual ``genome`` ``(n_weights,)`` as a `RecurrentModule`: a ``torch.nn.RNNCell``

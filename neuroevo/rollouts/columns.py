@@ -20,7 +20,9 @@ individual-steps/s). This pass, run by inductor on the traced ATen graph
   0-d tensors and numbers pass as they are);
 - `any`, `all`, `sum`, `amax` and `amin` over the last dimension of a split node become a chain of
   `|`, `&`, `+`, `max` and `min` over its columns (left to right, as the reduction of a few
-  elements is computed).
+  elements is computed);
+- a bitcast `x.view(dtype)` of a split node to a dtype of the same size (the inlined exp's 2^n)
+  is one bitcast per column.
 
 Every rewritten node is kept as a `cat` of its columns for any user the pass does not know, so the
 graph means exactly what it did; unused nodes are then removed. Nothing else changes: the columns
@@ -136,9 +138,12 @@ class SplitColumns(CustomGraphPass):
                 if _value(total).dtype != value.dtype:  # sum promotes bools and small ints
                     total = emit(node, aten._to_copy.default, (total,), {"dtype": value.dtype})
                 node.replace_all_uses_with(total)
+            elif target == aten.view.dtype and source in columns \
+                    and _value(source).dtype.itemsize == args[1].itemsize:
+                replace(node, [emit(node, target, (c, args[1])) for c in columns[source]])
             elif isinstance(target, torch._ops.OpOverload) and torch.Tag.pointwise in target.tags \
                     and isinstance(value, torch.Tensor) and value.ndim > 0 \
-                    and 1 < value.shape[-1] <= MAX_WIDTH \
+                    and value.shape[-1] <= MAX_WIDTH \
                     and any(isinstance(a, torch.fx.Node) and a in columns for a in args):
                 replace(node, [emit(node, target, [column(node, a, i) for a in args], dict(node.kwargs))
                                for i in range(value.shape[-1])])

@@ -245,7 +245,12 @@ class _Kernel:
                    # and alignment of every loop-carried tensor each iteration: at P = 100 a
                    # fifth of the time (13.7-15.3 M steps/s with the checks, 18.0 without). The
                    # engine makes those tensors itself, and dynamo's guards check its inputs
-                   "size_asserts": False, "alignment_asserts": False, "scalar_asserts": False}
+                   "size_asserts": False, "alignment_asserts": False, "scalar_asserts": False,
+                   # inductor fuses at most max_fusion_size (64) nodes into one loop; a loop
+                   # body of several unrolled steps has hundreds, which then ran as several
+                   # loops with (P,) buffers between them. One loop for the whole body: the
+                   # same arithmetic, bit for bit, and about twice the rate (README, bench)
+                   "max_fusion_size": 4096}
         if size < self.SMALL:
             options["cpp.threads"] = 1
         self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
