@@ -39,13 +39,12 @@ call, not per row):
   code for later processes.
 
 Measured on the 2-core development machine (torch 2.13 CPU, float32, the paper's 4-10-1 network
-on `SinglePole`, nobody failing, M individual-steps/s; `neuroevo bench` prints the full table):
-P = 100: 19.1 (the previous engine, 5 steps a Python call, no graph pass: 6.2); P = 10,000:
-113 (76). Steps per iteration 1 / 2 / 5: 7.2 / 13.5 / 19.1 at P = 100 and 75 / 99 / 113 at
-P = 10,000, with first compiles of 10 / 15 / 31 s. A while_loop compiled for any size instead
-of the exact one: 13.4 and 83. Without the graph pass, the plant's own step compiled as written
-ran at 4.5 and 23. First call of the single pole's kernel at P = 100: 27.6 s cold, 3.5 s
-from the disk cache (2.1 s of it dynamo's trace).
+on `SinglePole`, nobody failing, M individual-steps/s; `neuroevo bench` prints the full table,
+the README has the latest): P = 100: 35.8, P = 10,000: 120.0. Before the whole loop body was
+allowed into one fused loop (inductor's `max_fusion_size`, `_Kernel`): 19.0 and 88.0; with the
+previous engine (5 steps a Python call, no graph pass): 6.2 and 76. A fresh process's first
+call of a cached kernel takes 1.3 to 1.7 s (dynamo traces the loop again: `kernel_layer` keeps
+that trace one op per input, not per input and unit); a cold compile 20 to 40 s.
 
 Agreement with the eager path: the same operations in the same order, but compiled code
 computes sin, cos and exp with other routines than eager torch, and the network's activation as
