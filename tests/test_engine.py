@@ -69,15 +69,17 @@ def tolerance(dtype):
 
 
 @pytest.mark.slow  # compiles
-@pytest.mark.parametrize("kind, dtype, shrink", [("single", torch.float32, 0.5),
-                                                 ("double", torch.float64, 0.0)])
-def test_compiled_rollout_equals_the_eager_reference(kind, dtype, shrink):
-    """With compaction (the static kernel, then the dynamic-size one) and without."""
+@pytest.mark.parametrize("kind, dtype, shrink, steps_per_call", [("single", torch.float32, 0.5, 2),
+                                                                 ("double", torch.float64, 0.0, 1)])
+def test_compiled_rollout_equals_the_eager_reference(kind, dtype, shrink, steps_per_call):
+    """With compaction (the static kernel, then the dynamic-size one) and without; the single
+    pole's kernel also ends a rollout inside a two-step iteration (MAX_STEPS is odd)."""
     plant, network, genomes, state0 = population(kind, dtype)
     ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
     stats = RolloutStats()
     steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, shrink=shrink,
-                                      return_state=True, stats=stats, **SMALL)
+                                      return_state=True, stats=stats, compile=True,
+                                      steps_per_call=steps_per_call)
     assert stats.compiled and bool(stats.batch_sizes) == (shrink > 0)
     assert steps.dtype == torch.long and torch.equal(steps, ref_steps)
     assert steps[3] == 0 and steps[4] == 0
@@ -223,6 +225,33 @@ def test_network_as_explicit_sums_equals_batched_mlp(hidden):
         x = torch.randn(300, 6, dtype=torch.float64)
         u = network.kernel_forward(network.kernel_weights(genomes), x)
         torch.testing.assert_close(u, network(genomes, x), rtol=1e-12, atol=1e-12)
+
+
+def test_float64_kernels_are_built_for_avx2_only_where_torch_runs_avx512():
+    assert engine.float64_simdlen(torch.float64, "AVX512") == 256
+    assert engine.float64_simdlen(torch.float32, "AVX512") is None
+    for capability in ("AVX2", "DEFAULT", "SVE256", "NO AVX"):
+        assert engine.float64_simdlen(torch.float64, capability) is None
+
+
+@pytest.mark.slow  # compiles
+@pytest.mark.skipif(torch.backends.cpu.get_cpu_capability() != "AVX512", reason="needs AVX-512")
+def test_compiled_float64_sin_cos_and_exp_are_the_same_bits_on_avx2_and_avx512():
+    """What lets the engine build its float64 kernels for AVX2 (`engine.float64_simdlen`)
+    without changing a result: angles and the network's activations, zero, NaN and huge."""
+    generator = torch.Generator().manual_seed(0)
+    x = torch.cat(((torch.rand(500_000, generator=generator, dtype=torch.float64) * 2 - 1) * 4,
+                   torch.randn(100_000, generator=generator, dtype=torch.float64) * 1e-3,
+                   torch.tensor([0.0, -0.0, 1e300, -1e300, math.nan], dtype=torch.float64)))
+    a = (torch.rand(len(x), generator=generator, dtype=torch.float64) * 2 - 1) * 60
+
+    def functions(x, a):
+        return torch.sin(x), torch.cos(x), 2.0 / (1.0 + torch.exp(a)) - 1.0
+
+    avx2, avx512 = (torch.compile(functions, dynamic=False, options={"cpp.simdlen": width})(x, a)
+                    for width in (256, 512))
+    for ours, theirs in zip(avx2, avx512):  # NaN as 7: a value none of the three can take
+        assert torch.equal(ours.nan_to_num(7.0), theirs.nan_to_num(7.0))
 
 
 def test_the_inlined_exp_is_accurate_to_an_ulp_and_keeps_nan():

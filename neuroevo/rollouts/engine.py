@@ -219,6 +219,8 @@ class _Kernel:
     `neuroevo.rollouts.columns`. A population under SMALL runs both on one thread: below it
     the threads cost more to start and join each iteration than they save.
 
+    A float64 kernel on an AVX-512 CPU is built for AVX2 (`float64_simdlen`).
+
     Each compiled function gets its own copy of the code object: torch.compile keeps its
     caches, and its recompile limit, per code object, and all kernels share one source."""
 
@@ -226,7 +228,7 @@ class _Kernel:
     SMALL = 1024
     PAD_TO = 128
 
-    def __init__(self, fn, size):
+    def __init__(self, fn, size, dtype):
         # imported here: the pass imports inductor, about 1 s that a process which never
         # compiles (NEUROEVO_COMPILE=0, an eager recipe, the command line's refusals) is spared
         from neuroevo.rollouts.columns import SplitColumns
@@ -252,6 +254,8 @@ class _Kernel:
                    "max_fusion_size": 4096}
         if size < self.SMALL:
             options["cpp.threads"] = 1
+        if float64_simdlen(dtype) is not None:
+            options["cpp.simdlen"] = float64_simdlen(dtype)
         self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
         self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=options)
         self.sizes = set()
@@ -282,6 +286,21 @@ class _Kernel:
         return self._dynamic(columns, *args)
 
 
+def float64_simdlen(dtype, capability=None):
+    """256 (AVX2) for a float64 kernel where torch runs AVX-512 code, else None (inductor's
+    default). Inductor vectorizes every loop at float32's lane count, so with AVX-512 each
+    float64 value of the fused loop body is a pair of 512-bit registers; the body then spends
+    most of its instructions spilling them around the calls of sin, cos and exp (13,151 of the
+    18,646 zmm instructions of SinglePole's kernel touch the stack, against 2,460 of 10,780
+    in float32). With AVX2's pairs of 256-bit registers, up to P = 10,000, the double pole's
+    float64 kernel runs 7 to 20% faster and the single pole's -4 to +11%; at P = 100,000 both
+    are slower (-13%, -18%; README). The results are the same
+    bits: inductor's sin, cos and exp are SLEEF's, which computes the same values on AVX2 and
+    AVX-512 (checked on 5 million arguments), and the rest is IEEE arithmetic."""
+    capability = capability or torch.backends.cpu.get_cpu_capability()
+    return 256 if dtype == torch.float64 and capability.startswith("AVX512") else None
+
+
 def _fresh(fn):
     return types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__,
                               fn.__defaults__, fn.__closure__)
@@ -299,7 +318,7 @@ def _kernel(kind, plant, network, steps, tensor, size, extra=()):
     if key not in _KERNELS:
         make = _cart_pole_kernel(plant, network, steps) if kind == "cart_pole" else \
             _arm_kernel(plant, network, extra, steps)
-        _KERNELS[key] = _Kernel(make, size)
+        _KERNELS[key] = _Kernel(make, size, tensor.dtype)
     return key, _KERNELS[key]
 
 
