@@ -235,7 +235,7 @@ def test_float64_kernels_are_built_for_avx2_only_where_torch_runs_avx512():
 
 
 @pytest.mark.slow  # compiles
-@pytest.mark.skipif(torch.backends.cpu.get_cpu_capability() != "AVX512", reason="needs AVX-512")
+@pytest.mark.skipif(engine.float64_simdlen(torch.float64) is None, reason="needs AVX-512")
 def test_compiled_float64_sin_cos_and_exp_are_the_same_bits_on_avx2_and_avx512():
     """What lets the engine build its float64 kernels for AVX2 (`engine.float64_simdlen`)
     without changing a result: angles and the network's activations, zero, NaN and huge."""

@@ -254,8 +254,9 @@ class _Kernel:
                    "max_fusion_size": 4096}
         if size < self.SMALL:
             options["cpp.threads"] = 1
-        if float64_simdlen(dtype) is not None:
-            options["cpp.simdlen"] = float64_simdlen(dtype)
+        simdlen = float64_simdlen(dtype)
+        if simdlen is not None:
+            options["cpp.simdlen"] = simdlen
         self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
         self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=options)
         self.sizes = set()
@@ -294,9 +295,9 @@ def float64_simdlen(dtype, capability=None):
     18,646 zmm instructions of SinglePole's kernel touch the stack, against 2,460 of 10,780
     in float32). With AVX2's pairs of 256-bit registers, up to P = 10,000, the double pole's
     float64 kernel runs 7 to 20% faster and the single pole's -4 to +11%; at P = 100,000 both
-    are slower (-13%, -18%; README). The results are the same
-    bits: inductor's sin, cos and exp are SLEEF's, which computes the same values on AVX2 and
-    AVX-512 (checked on 5 million arguments), and the rest is IEEE arithmetic."""
+    are slower (-13%, -18%; README). The results are the same bits: inductor's sin, cos and
+    exp are SLEEF's, which computes the same values on AVX2 and AVX-512 (tests/test_engine.py
+    compares 600,005 arguments), and the rest is IEEE arithmetic."""
     capability = capability or torch.backends.cpu.get_cpu_capability()
     return 256 if dtype == torch.float64 and capability.startswith("AVX512") else None
 
