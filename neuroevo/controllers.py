@@ -73,6 +73,22 @@ def layer(x, weights, bias):
     return torch.baddbmm(bias * weights[:, -1:, :], x, weights[:, :-1, :])
 
 
+def halved_layer(weights, bias):
+    """A layer's ``(P, n + 1, units)`` weights (the last row the bias node's) as the pair that
+    `tanh_layer` reads: the bias row times the bias node's value, and the matrix, both halved,
+    so that tanh of the layer's product is eq. (15)'s f of its input. Halving is exact in binary
+    floating point, so `tanh_layer` gives the bits of ``bipolar_sigmoid(layer(x, weights,
+    bias))`` (tested); a rollout halves once, not every step."""
+    return (0.5 * bias) * weights[:, -1:, :], 0.5 * weights[:, :-1, :]
+
+
+def tanh_layer(x, halved):
+    """f of a layer's inputs, ``(P, B, units)``, for inputs ``x`` ``(P, B, n)`` and the
+    `halved_layer` pair ``halved``: one ``baddbmm`` and one ``tanh``."""
+    bias_row, matrix = halved
+    return torch.tanh(torch.baddbmm(bias_row, x, matrix))
+
+
 def kernel_matrix(weights, bias):
     """``(P, rows, columns)`` weights, the last row the bias node's, laid out for the compiled
     loop: negated, population-last ``(rows, columns, P)``, contiguous, the bias row times the
@@ -143,12 +159,25 @@ class BatchedMLP:
 
         Returns ``(P, n_outputs)`` or ``(P, B, n_outputs)``: individual ``i`` sees ``x[i]``.
         """
-        hidden_w, output_w = self.unflatten(genome)
         check_inputs(x, genome.shape[0], self.n_inputs)
-        x3 = x.unsqueeze(1) if x.ndim == 2 else x
-        h = x3 if self.n_hidden == 0 else bipolar_sigmoid(layer(x3, hidden_w, self.bias))
-        y = self.output_scale * bipolar_sigmoid(layer(h, output_w, self.bias))
+        y = self.batched_forward(self.batched_weights(genome), x.unsqueeze(1) if x.ndim == 2 else x)
         return y.squeeze(1) if x.ndim == 2 else y
+
+    def batched_weights(self, genomes):
+        """The ``(P, n_weights)`` genomes laid out for `batched_forward`: each layer's
+        `halved_layer` pair (None for the hidden layer where there is none). A rollout that
+        steps the same genomes many times (`neuroevo.tasks.gymnasium`) lays them out once."""
+        hidden_w, output_w = self.unflatten(genomes)
+        return (halved_layer(hidden_w, self.bias) if self.n_hidden else None,
+                halved_layer(output_w, self.bias))
+
+    def batched_forward(self, weights, x):
+        """The outputs ``(P, B, n_outputs)`` for inputs ``x`` ``(P, B, n_inputs)`` and the
+        `batched_weights` ``weights``."""
+        hidden, output = weights
+        h = x if hidden is None else tanh_layer(x, hidden)
+        y = tanh_layer(h, output)
+        return y if self.output_scale == 1.0 else self.output_scale * y
 
     def kernel_weights(self, genomes: Tensor) -> tuple[Tensor, Tensor]:
         """The ``(P, n_weights)`` genomes laid out for `kernel_forward`: the two matrices as

@@ -4,6 +4,7 @@ import torch
 from torch import nn
 
 from neuroevo import BatchedMLP, bipolar_sigmoid, load_individual, module_population, population_forward
+from neuroevo.controllers import layer
 
 
 def test_bipolar_sigmoid_is_eq_15():
@@ -35,6 +36,25 @@ def test_batched_mlp_equals_one_network_at_a_time(n_in, n_out):
     assert yb.shape == (7, 5, n_out)
     assert torch.allclose(yb[3, 2], reference_mlp(genomes[3], xb[3, 2], n_in, 10, 10.0), atol=1e-12)
     assert yb.abs().max() <= 10.0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("n_in, n_hidden, n_out, batch, scale, bias", [
+    (4, 8, 2, 1, 1.0, 1.0), (8, 16, 4, 3, 1.0, 1.0), (6, 0, 3, 1, 10.0, 0.7),
+    (24, 64, 4, 10, 2.0, 1.0)])  # the last is past torch's small-matrix bmm kernel
+def test_halved_weights_give_the_bits_of_the_bipolar_sigmoid_of_each_layer(
+        dtype, n_in, n_hidden, n_out, batch, scale, bias):
+    """`BatchedMLP` folds eq. (15)'s x / 2 into its weights (`halved_layer`): exact, so a
+    rollout's returns do not depend on whether it lays the weights out once or every step."""
+    g = torch.Generator().manual_seed(3)
+    net = BatchedMLP(n_in, n_hidden, n_out, output_scale=scale, bias=bias)
+    genomes = torch.empty(30, net.n_weights, dtype=dtype).uniform_(-3, 3, generator=g)
+    x = 3 * torch.randn(30, batch, n_in, generator=g, dtype=dtype)
+    hidden_w, output_w = net.unflatten(genomes)
+    h = bipolar_sigmoid(layer(x, hidden_w, bias)) if n_hidden else x
+    expected = scale * bipolar_sigmoid(layer(h, output_w, bias))
+    assert torch.equal(net(genomes, x), expected)
+    assert torch.equal(net.batched_forward(net.batched_weights(genomes), x), expected)
 
 
 def test_batched_mlp_refuses_wrong_shapes():

@@ -119,11 +119,12 @@ class ActionMap:
             raise RecipeError(f"task.env_id: unsupported action space {self.space}: Discrete or Box only")
 
     def __call__(self, outputs):
-        """``(N, n_outputs)`` numpy outputs to ``N`` actions."""
+        """``(N, n_outputs)`` numpy outputs to ``N`` actions (a Box's computed in float64)."""
         if isinstance(self.space, spaces.Discrete):
             return outputs.argmax(-1) + int(self.space.start)
         low, high = self.space.low, self.space.high
-        unit = (np.clip(outputs, -1.0, 1.0).reshape(len(outputs), *self.space.shape) + 1.0) / 2.0
+        outputs = np.clip(np.asarray(outputs, np.float64), -1.0, 1.0)
+        unit = (outputs.reshape(len(outputs), *self.space.shape) + 1.0) / 2.0
         return (low + unit * (high - low)).astype(self.space.dtype)
 
 
@@ -181,17 +182,21 @@ def start_memory(policy, size, episodes):
     return policy.initial_memory(size * episodes).view(size, episodes, -1) if hasattr(policy, "step") else None
 
 
-def policy_outputs(policy, population, observations, memory=None):
-    """Outputs ``(P, E, n_outputs)`` of every individual for its own ``(P, E, n_obs)``
-    observations, and the new memory (None without): ``policy`` is a batched controller
-    (`BatchedMLP`, or one with memory, `neuroevo.recurrent`, stepped from ``memory``;
-    ``population`` its ``(P, n_weights)`` genomes) or an ``nn.Module`` (``population`` a
-    `neuroevo.module_population` dict)."""
+def policy_step(policy, population):
+    """``(observations, memory) -> (outputs, memory)`` for a rollout of ``population``: outputs
+    ``(P, E, n_outputs)`` of every individual for its own ``(P, E, n_obs)`` observations, and
+    the new memory (None without). ``policy`` is a batched controller (`BatchedMLP`, whose
+    weights are laid out once here rather than every step, or one with memory,
+    `neuroevo.recurrent`, stepped from ``memory``; ``population`` its ``(P, n_weights)``
+    genomes) or an ``nn.Module`` (``population`` a `neuroevo.module_population` dict)."""
     if isinstance(policy, nn.Module):
-        return population_forward(policy, population, observations, shared_input=False), None
-    if memory is not None:
-        return policy.step(population, memory, observations)
-    return policy(population, observations), None
+        return lambda x, memory: (population_forward(policy, population, x, shared_input=False), None)
+    if hasattr(policy, "step"):
+        return lambda x, memory: policy.step(population, memory, x)
+    if hasattr(policy, "batched_weights"):
+        weights = policy.batched_weights(population)
+        return lambda x, memory: (policy.batched_forward(weights, x), None)
+    return lambda x, memory: (policy(population, x), None)
 
 
 def population_size(population):
@@ -224,19 +229,20 @@ def episode_returns(vec, policy, population, episodes, seed, max_steps, normaliz
     observations, _ = vec.reset(seed=reset_seeds(vec, seed, size, episodes))
     returns, live = np.zeros(vec.num_envs), np.ones(vec.num_envs, bool)
     memory = start_memory(policy, size, episodes)
-    for _ in range(max_steps):
-        flat = observations.reshape(vec.num_envs, -1)
-        if observe is not None:
-            observe(flat[live])
-        inputs = torch.as_tensor(normalizer(flat.astype(np.float64)) if normalizer else flat, dtype=torch.float32)
-        with torch.no_grad():
-            outputs, memory = policy_outputs(policy, population, inputs.view(size, episodes, -1), memory)
-        actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy().astype(np.float64))
-        observations, rewards, done = step_live(vec, actions, live)
-        returns[live] += rewards[live]
-        live &= ~done
-        if not live.any():
-            break
+    with torch.no_grad():
+        forward = policy_step(policy, population)
+        for _ in range(max_steps):
+            flat = observations.reshape(vec.num_envs, -1)
+            if observe is not None:
+                observe(flat[live])
+            inputs = torch.as_tensor(normalizer(flat.astype(np.float64)) if normalizer else flat, dtype=torch.float32)
+            outputs, memory = forward(inputs.view(size, episodes, -1), memory)
+            actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy())
+            observations, rewards, done = step_live(vec, actions, live)
+            np.add(returns, rewards, out=returns, where=live)
+            live[done] = False
+            if not live.any():
+                break
     return returns.reshape(size, episodes)
 
 
@@ -268,7 +274,7 @@ class FitnessClosure:
     """``optimizer.step(closure)`` for a training loop: each call plays ``episodes`` episodes of
     every individual in ``env`` (a vector env of P x episodes copies), reset with the seed of
     its call count, and returns the transformed fitness; the raw ``(P,)`` mean returns of the
-    last call are ``last_returns``. ``policy`` and ``population`` as `policy_outputs` takes them."""
+    last call are ``last_returns``. ``policy`` and ``population`` as `policy_step` takes them."""
 
     def __init__(self, env, policy, population, *, episodes=1, transform="shift", seed=0,
                  max_steps=None):
