@@ -146,9 +146,10 @@ class PointMassPole(CartPole):
 
 
 @pytest.mark.slow  # compiles
-@pytest.mark.parametrize("integrator", ["euler", "rk4"])
-def test_a_plant_defined_outside_the_package_gets_the_compiled_path(integrator):
-    plant = PointMassPole(integrator=integrator)
+def test_a_plant_defined_outside_the_package_gets_the_compiled_path():
+    """With RK4, the integrator that evaluates the user's `_derivative` four times a step (the
+    compiled Euler step is the paper plants', above)."""
+    plant = PointMassPole(integrator="rk4")
     network = BatchedMLP(4, 3, 1, output_scale=10.0)
     generator = torch.Generator().manual_seed(4)
     genomes = torch.rand(48, network.n_weights, generator=generator, dtype=torch.float64) * 2 - 1
@@ -194,17 +195,6 @@ def arm_reference(plant, network, genomes, q_d, qd_d, state0, n_steps, scale):
         return torques.squeeze(-1) if len(scale) == 1 else torques
 
     return tracking_error(plant, policy, q_d, qd_d, state0, n_steps)
-
-
-@pytest.mark.slow  # compiles
-def test_compiled_arm_tracking_error_equals_the_eager_reference():
-    args = arm_population("two", torch.float32)
-    stats = RolloutStats()
-    error = tracking_error_fast(*args[:-1], torque_scale=args[-1], stats=stats, **SMALL)
-    expected = arm_reference(*args)
-    assert stats.compiled and stats.calls == 1 and stats.steps == 301
-    assert error[2] == math.inf and torch.isfinite(error[torch.arange(40) != 2]).all()
-    torch.testing.assert_close(error, expected, rtol=1e-4, atol=0)
 
 
 @pytest.mark.parametrize("kind", ARMS)
@@ -409,12 +399,14 @@ def test_tasks_use_the_engine_unless_the_recipe_says_eager(task_name, settings, 
 
 
 @pytest.mark.slow  # compiles
-def test_the_two_link_arms_compiled_and_eager_errors_differ_as_much_as_one_ulp_moves_either():
-    """The 1e-1 relative difference between the compiled and the eager tracking error of
-    recipes/arm2_mga.toml's random population is not an error of either: that error integral is
-    so ill-conditioned in float32 that raising every weight by one ulp moves the eager value
-    by as much (measured 1.0e-1 against 1.1e-1). In float64 both differences shrink to round-off
-    (measured 1.1e-6 and 4.7e-6)."""
+def test_the_two_link_arms_compiled_tracking_error_equals_the_eager_one_up_to_its_conditioning():
+    """recipes/arm2_mga.toml's arm, network and path, one kernel a dtype. On moderate weights
+    (uniform in [-1, 1], one diverging NaN individual) the compiled error is the eager one
+    within 1e-4 in float32. On the recipe's random population the float32 difference is 1e-1,
+    and that is not an error of either: that error integral is so ill-conditioned in float32
+    that raising every weight by one ulp moves the eager value by as much (measured 1.0e-1
+    against 1.1e-1). In float64 both differences shrink to round-off (measured 1.1e-6 and
+    4.7e-6)."""
     from neuroevo.recipe import RECIPES, load_recipe
     from neuroevo.run import initial_population, resolve
 
@@ -426,17 +418,27 @@ def test_the_two_link_arms_compiled_and_eager_errors_differ_as_much_as_one_ulp_m
         recipe["task"]["dtype"] = dtype
         setup = resolve(recipe)
         task = setup.task
+
+        def compiled(genomes, stats=None):
+            return tracking_error_fast(
+                task.plant, task.network, genomes, task.q_desired[:-1], task.qd_desired[:-1],
+                task.initial_state(len(genomes)), task.n_steps, torque_scale=task.torque_scale,
+                compile=True, steps_per_call=1, stats=stats or RolloutStats())
+
         genomes = initial_population(setup, torch.Generator().manual_seed(0))
-        compiled = tracking_error_fast(
-            task.plant, task.network, genomes, task.q_desired[:-1], task.qd_desired[:-1],
-            task.initial_state(len(genomes)), task.n_steps, torque_scale=task.torque_scale,
-            compile=True, steps_per_call=1)
         eager = task.error_integral(genomes)
         nudged = task.error_integral(torch.nextafter(genomes, torch.full_like(genomes, math.inf)))
-        difference, one_ulp = relative(compiled, eager), relative(nudged, eager)
+        difference, one_ulp = relative(compiled(genomes), eager), relative(nudged, eager)
         assert difference < largest and difference < 3 * one_ulp
         if dtype == "float32":
             assert difference > 1e-3 and one_ulp > 1e-3  # ill-conditioned: far above epsilon
+            moderate = torch.rand(genomes.shape, generator=torch.Generator().manual_seed(1)) * 2 - 1
+            moderate[2, 0] = math.nan  # a diverging individual: +inf
+            stats = RolloutStats()
+            error = compiled(moderate, stats)
+            assert stats.compiled and stats.calls == 1 and stats.steps == task.n_steps
+            assert error[2] == math.inf and torch.isfinite(error[torch.arange(len(error)) != 2]).all()
+            torch.testing.assert_close(error, task.error_integral(moderate), rtol=1e-4, atol=0)
 
 
 def test_a_runs_compile_failure_goes_to_its_folders_compile_log(monkeypatch, tmp_path):
