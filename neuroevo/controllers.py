@@ -160,24 +160,27 @@ class BatchedMLP:
         Returns ``(P, n_outputs)`` or ``(P, B, n_outputs)``: individual ``i`` sees ``x[i]``.
         """
         check_inputs(x, genome.shape[0], self.n_inputs)
-        y = self.batched_forward(self.batched_weights(genome), x.unsqueeze(1) if x.ndim == 2 else x)
-        return y.squeeze(1) if x.ndim == 2 else y
+        return self.batched_forward(self.batched_weights(genome), x)
 
     def batched_weights(self, genomes):
         """The ``(P, n_weights)`` genomes laid out for `batched_forward`: each layer's
         `halved_layer` pair (None for the hidden layer where there is none). A rollout that
-        steps the same genomes many times (`neuroevo.tasks.gymnasium`) lays them out once."""
+        steps the same genomes many times (`ControllerPolicy`, `neuroevo.tasks.gymnasium`)
+        lays them out once."""
         hidden_w, output_w = self.unflatten(genomes)
         return (halved_layer(hidden_w, self.bias) if self.n_hidden else None,
                 halved_layer(output_w, self.bias))
 
     def batched_forward(self, weights, x):
-        """The outputs ``(P, B, n_outputs)`` for inputs ``x`` ``(P, B, n_inputs)`` and the
-        `batched_weights` ``weights``."""
+        """`__call__` on the `batched_weights` ``weights``, without its shape check: outputs
+        ``(P, n_outputs)`` or ``(P, B, n_outputs)`` for inputs ``(P, n_inputs)`` or ``(P, B,
+        n_inputs)``."""
         hidden, output = weights
-        h = x if hidden is None else tanh_layer(x, hidden)
+        x3 = x.unsqueeze(1) if x.ndim == 2 else x
+        h = x3 if hidden is None else tanh_layer(x3, hidden)
         y = tanh_layer(h, output)
-        return y if self.output_scale == 1.0 else self.output_scale * y
+        y = y if self.output_scale == 1.0 else self.output_scale * y
+        return y.squeeze(1) if x.ndim == 2 else y
 
     def kernel_weights(self, genomes: Tensor) -> tuple[Tensor, Tensor]:
         """The ``(P, n_weights)`` genomes laid out for `kernel_forward`: the two matrices as

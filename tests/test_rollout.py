@@ -209,3 +209,21 @@ def test_path_shape_not_matching_n_steps_raises():
         tracking_error(
             plant, lambda e: e[:, 0], q_d, qd_d, torch.zeros(2, 2, dtype=torch.float64), 60
         )
+
+
+def test_the_controller_policy_lays_the_weights_out_once_and_keeps_rows_to_the_bit():
+    """`ControllerPolicy` calls the network's `batched_forward` on weights laid out at the
+    start (and again after `keep`): the outputs are the bits of calling the network on the
+    genomes every step."""
+    from neuroevo import BatchedMLP
+    from neuroevo.rollouts.eager import ControllerPolicy
+
+    g = torch.Generator().manual_seed(5)
+    network = BatchedMLP(4, 6, 1, output_scale=10.0)
+    genomes = torch.rand(12, network.n_weights, generator=g, dtype=torch.float64) * 20 - 10
+    x = torch.randn(12, 4, generator=g, dtype=torch.float64)
+    policy = ControllerPolicy(network, genomes)
+    assert torch.equal(policy(x), network(genomes, x))
+    rows = torch.tensor([1, 4, 7])
+    policy.keep(rows)
+    assert torch.equal(policy(x[rows]), network(genomes[rows], x[rows]))

@@ -23,14 +23,21 @@ Policy = Callable[[Tensor], Tensor]
 class ControllerPolicy:
     """The policy x -> output(y) of a batched controller ``network`` on its ``(P, n_weights)``
     ``genomes``, y its outputs for the observations x: ``network(genomes, x)`` for a
-    feed-forward controller (`neuroevo.BatchedMLP`); for a controller with memory (one with
-    ``step``, the protocol of `neuroevo.recurrent`) ``network.step(genomes, memory, x)``, the
-    memory ``(P, n_memory)`` carried from call to call, from ``initial_memory`` after
+    feed-forward controller (`neuroevo.BatchedMLP`, its weights laid out once,
+    ``batched_weights``, rather than every step: the same bits); for a controller with memory
+    (one with ``step``, the protocol of `neuroevo.recurrent`) ``network.step(genomes, memory,
+    x)``, the memory ``(P, n_memory)`` carried from call to call, from ``initial_memory`` after
     `reset`. Rows stay individuals: `keep` keeps some rows of the genomes and the memory."""
 
     def __init__(self, network, genomes, output=lambda y: y):
-        self.network, self.genomes, self.output = network, genomes, output
+        self.network, self.output = network, output
+        self._set_genomes(genomes)
         self.reset()
+
+    def _set_genomes(self, genomes):
+        self.genomes = genomes
+        self.weights = self.network.batched_weights(genomes) \
+            if hasattr(self.network, "batched_weights") else None
 
     def reset(self):
         """Back to the start of an episode: the controller's initial memory (none without)."""
@@ -39,14 +46,16 @@ class ControllerPolicy:
             if hasattr(self.network, "step") else None
 
     def __call__(self, x):
-        if self.memory is None:
-            return self.output(self.network(self.genomes, x))
-        y, self.memory = self.network.step(self.genomes, self.memory, x)
-        return self.output(y)
+        if self.memory is not None:
+            y, self.memory = self.network.step(self.genomes, self.memory, x)
+            return self.output(y)
+        if self.weights is not None:
+            return self.output(self.network.batched_forward(self.weights, x))
+        return self.output(self.network(self.genomes, x))
 
     def keep(self, index):
         """Keep the rows ``index`` (of the genomes, and of the memory)."""
-        self.genomes = self.genomes[index]
+        self._set_genomes(self.genomes[index])
         if self.memory is not None:
             self.memory = self.memory[index]
 
