@@ -29,7 +29,8 @@ the first block alike for all three controllers.
 The memory protocol, which the rollouts (`neuroevo.rollouts.eager.ControllerPolicy`,
 `neuroevo.rollouts.engine`) drive: ``n_memory`` numbers per individual, ``initial_memory(P,
 dtype, device)`` (zeros, the start of every episode), and ``step(genomes, memory, x) -> (y,
-memory)``; for the compiled loop ``kernel_weights(genomes)`` and ``kernel_step(weights,
+memory)`` (here ``batched_step(batched_weights(genomes), memory, x)``, so that a rollout lays
+the weights out once); for the compiled loop ``kernel_weights(genomes)`` and ``kernel_step(weights,
 memory_columns, x) -> (y, memory_columns)``, the memory as a tuple of ``n_memory`` (P,)
 columns, written as explicit sums like `BatchedMLP.kernel_forward`. `to_module(genome)` gives
 one individual as a ``torch.nn`` module.
@@ -37,15 +38,15 @@ one individual as a ``torch.nn`` module.
 import torch
 from torch import Tensor, nn
 
-from neuroevo.controllers import BatchedMLP, bipolar_sigmoid, check_inputs, check_sizes, \
-    kernel_layer, kernel_matrix, layer
+from neuroevo.controllers import BatchedMLP, check_inputs, check_sizes, halved_layer, \
+    kernel_layer, kernel_matrix, tanh_layer
 from neuroevo.recipe import SettingError
 
 
 class _Recurrent:
     """The recurrent layer both networks share: ``width`` units, h_t = f(W_in [x_t; bias] +
-    W_rec h_{t-1}); a subclass adds its outputs (`_outputs`, and for the kernel form
-    `_kernel_readout` and `_kernel_outputs`) and its `to_module`."""
+    W_rec h_{t-1}); a subclass adds its outputs (`_batched_readout` and `_outputs`, and for
+    the kernel form `_kernel_readout` and `_kernel_outputs`) and its `to_module`."""
 
     def __init__(self, n_inputs, width, n_outputs, output_scale, bias, n_readout_weights):
         self.n_inputs, self.n_outputs, self.n_memory = n_inputs, n_outputs, width
@@ -81,13 +82,24 @@ class _Recurrent:
         """One time step: outputs and the new memory for inputs ``x`` ``(P, n_inputs)`` and
         memory ``(P, n_memory)``, or ``(P, B, n_inputs)`` and ``(P, B, n_memory)`` (B sequences
         an individual). Returns ``(y, memory)``, y ``(P, n_outputs)`` or ``(P, B, n_outputs)``."""
-        w_in, w_rec, readout = self.unflatten(genomes)
         check_inputs(x, genomes.shape[0], self.n_inputs)
         if memory.shape != x.shape[:-1] + (self.n_memory,):
             raise ValueError(f"memory must have shape {tuple(x.shape[:-1]) + (self.n_memory,)} "
                              f"for inputs of shape {tuple(x.shape)}, got {tuple(memory.shape)}")
+        return self.batched_step(self.batched_weights(genomes), memory, x)
+
+    def batched_weights(self, genomes):
+        """The ``(P, n_weights)`` genomes laid out for `batched_step`, as
+        `BatchedMLP.batched_weights` lays out its own: ``W_in``'s `halved_layer` pair, ``W_rec``
+        halved, and the readout's (`_batched_readout`), so a rollout lays them out once."""
+        w_in, w_rec, readout = self.unflatten(genomes)
+        return halved_layer(w_in, self.bias), 0.5 * w_rec, self._batched_readout(readout)
+
+    def batched_step(self, weights, memory, x):
+        """`step` on the `batched_weights` ``weights``, without its shape checks."""
+        (bias_row, w_x), w_rec, readout = weights
         x3, m3 = (x.unsqueeze(1), memory.unsqueeze(1)) if x.ndim == 2 else (x, memory)
-        h = bipolar_sigmoid(torch.baddbmm(layer(x3, w_in, self.bias), m3, w_rec))
+        h = torch.tanh(torch.baddbmm(torch.baddbmm(bias_row, x3, w_x), m3, w_rec))
         y = self._outputs(h, readout)
         return (y.squeeze(1), h.squeeze(1)) if x.ndim == 2 else (y, h)
 
@@ -126,8 +138,11 @@ class BatchedElman(_Recurrent):
     def _w_out(self, readout):
         return readout.view(len(readout), self.n_hidden + 1, self.n_outputs)
 
-    def _outputs(self, h, readout):
-        return self.output_scale * bipolar_sigmoid(layer(h, self._w_out(readout), self.bias))
+    def _batched_readout(self, readout):
+        return halved_layer(self._w_out(readout), self.bias)
+
+    def _outputs(self, h, halved_readout):
+        return self.output_scale * tanh_layer(h, halved_readout)
 
     def _kernel_readout(self, readout):
         return (kernel_matrix(self._w_out(readout), self.bias),)
@@ -161,6 +176,9 @@ class BatchedFullyRecurrent(_Recurrent):
                     n_units=(n_units, n_outputs))
         super().__init__(n_inputs, n_units, n_outputs, output_scale, bias, 0)
         self.n_units = n_units
+
+    def _batched_readout(self, readout):
+        return None
 
     def _outputs(self, h, readout):
         return self.output_scale * h[..., :self.n_outputs]

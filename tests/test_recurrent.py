@@ -436,3 +436,32 @@ def test_the_bias_mask_marks_the_weights_of_the_bias_nodes():
         assert int(net.bias_mask().sum()) == (2 + 1 if cls is BatchedElman else 2)
         for got, want in zip(net.step(cut, memory, x), unbiased.step(genomes, memory, x)):
             assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize("kind", NETWORKS)
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_halved_weights_give_the_bits_of_the_bipolar_sigmoid_of_each_layer(kind, dtype):
+    """`step` runs on weights laid out once (`batched_weights`: eq. (15)'s x / 2 folded into
+    them, exact): the bits of f applied to the unhalved products, for one step and for a batch
+    of sequences, and `ControllerPolicy`, which lays them out once a rollout, carries the same
+    memory."""
+    from neuroevo.controllers import bipolar_sigmoid, layer
+
+    g = torch.Generator().manual_seed(6)
+    net = NETWORKS[kind](5, 7, 2, output_scale=3.0, bias=0.5)
+    genomes = torch.empty(20, net.n_weights, dtype=dtype).uniform_(-3, 3, generator=g)
+    w_in, w_rec, readout = net.unflatten(genomes)
+    for shape in ((20, 5), (20, 4, 5)):
+        x = 3 * torch.randn(shape, generator=g, dtype=dtype)
+        memory = torch.rand(shape[:-1] + (7,), generator=g, dtype=dtype) * 2 - 1
+        x3, m3 = (x.unsqueeze(1), memory.unsqueeze(1)) if x.ndim == 2 else (x, memory)
+        h = bipolar_sigmoid(torch.baddbmm(layer(x3, w_in, 0.5), m3, w_rec))
+        y = 3.0 * (bipolar_sigmoid(layer(h, readout.view(20, 8, 2), 0.5)) if kind == "elman"
+                   else h[..., :2])
+        expected = (y.squeeze(1), h.squeeze(1)) if x.ndim == 2 else (y, h)
+        got = net.step(genomes, memory, x)
+        assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
+    policy = ControllerPolicy(net, genomes)
+    x = torch.randn(20, 5, generator=g, dtype=dtype)
+    y1, h1 = net.step(genomes, torch.zeros(20, 7, dtype=dtype), x)
+    assert torch.equal(policy(x), y1) and torch.equal(policy(x), net.step(genomes, h1, x)[0])

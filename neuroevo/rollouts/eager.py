@@ -20,14 +20,29 @@ from torch import Tensor
 Policy = Callable[[Tensor], Tensor]
 
 
+def bound_controller(network, genomes):
+    """``(x, memory) -> (y, memory)``: the batched controller ``network`` on its ``(P,
+    n_weights)`` ``genomes`` (``memory`` None for a controller without). The package's
+    controllers run on their weights laid out once (``batched_weights``, then
+    ``batched_forward`` or ``batched_step``) rather than every step: the same bits."""
+    weights = network.batched_weights(genomes) if hasattr(network, "batched_weights") else None
+    if hasattr(network, "step"):
+        if weights is None:
+            return lambda x, memory: network.step(genomes, memory, x)
+        return lambda x, memory: network.batched_step(weights, memory, x)
+    if weights is None:
+        return lambda x, memory: (network(genomes, x), None)
+    return lambda x, memory: (network.batched_forward(weights, x), None)
+
+
 class ControllerPolicy:
     """The policy x -> output(y) of a batched controller ``network`` on its ``(P, n_weights)``
-    ``genomes``, y its outputs for the observations x: ``network(genomes, x)`` for a
-    feed-forward controller (`neuroevo.BatchedMLP`, its weights laid out once,
-    ``batched_weights``, rather than every step: the same bits); for a controller with memory
-    (one with ``step``, the protocol of `neuroevo.recurrent`) ``network.step(genomes, memory,
-    x)``, the memory ``(P, n_memory)`` carried from call to call, from ``initial_memory`` after
-    `reset`. Rows stay individuals: `keep` keeps some rows of the genomes and the memory."""
+    ``genomes``, y its outputs for the observations x (`bound_controller`):
+    ``network(genomes, x)`` for a feed-forward controller (`neuroevo.BatchedMLP`); for a
+    controller with memory (one with ``step``, the protocol of `neuroevo.recurrent`)
+    ``network.step(genomes, memory, x)``, the memory ``(P, n_memory)`` carried from call to
+    call, from ``initial_memory`` after `reset`. Rows stay individuals: `keep` keeps some rows
+    of the genomes and the memory."""
 
     def __init__(self, network, genomes, output=lambda y: y):
         self.network, self.output = network, output
@@ -35,9 +50,7 @@ class ControllerPolicy:
         self.reset()
 
     def _set_genomes(self, genomes):
-        self.genomes = genomes
-        self.weights = self.network.batched_weights(genomes) \
-            if hasattr(self.network, "batched_weights") else None
+        self.genomes, self._step = genomes, bound_controller(self.network, genomes)
 
     def reset(self):
         """Back to the start of an episode: the controller's initial memory (none without)."""
@@ -46,12 +59,8 @@ class ControllerPolicy:
             if hasattr(self.network, "step") else None
 
     def __call__(self, x):
-        if self.memory is not None:
-            y, self.memory = self.network.step(self.genomes, self.memory, x)
-            return self.output(y)
-        if self.weights is not None:
-            return self.output(self.network.batched_forward(self.weights, x))
-        return self.output(self.network(self.genomes, x))
+        y, self.memory = self._step(x, self.memory)
+        return self.output(y)
 
     def keep(self, index):
         """Keep the rows ``index`` (of the genomes, and of the memory)."""

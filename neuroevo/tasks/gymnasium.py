@@ -59,6 +59,7 @@ from neuroevo.analysis.plots import panels
 from neuroevo.modules import population_forward
 from neuroevo.recipe import MAX_HIDDEN, MAX_STEPS, RecipeError, SettingError, check_settings, setting
 from neuroevo.recurrent import CONTROLLERS, build_controller
+from neuroevo.rollouts.eager import bound_controller
 
 POLICIES = (*CONTROLLERS, "module")  # "mlp", "elman", "fully_recurrent", "module"
 TRANSFORMS = ("shift", "ranks")
@@ -185,18 +186,13 @@ def start_memory(policy, size, episodes):
 def policy_step(policy, population):
     """``(observations, memory) -> (outputs, memory)`` for a rollout of ``population``: outputs
     ``(P, E, n_outputs)`` of every individual for its own ``(P, E, n_obs)`` observations, and
-    the new memory (None without). ``policy`` is a batched controller (`BatchedMLP`, whose
-    weights are laid out once here rather than every step, or one with memory,
-    `neuroevo.recurrent`, stepped from ``memory``; ``population`` its ``(P, n_weights)``
-    genomes) or an ``nn.Module`` (``population`` a `neuroevo.module_population` dict)."""
+    the new memory (None without). ``policy`` is a batched controller (`BatchedMLP`, or one
+    with memory, `neuroevo.recurrent`, stepped from ``memory``; ``population`` its ``(P,
+    n_weights)`` genomes; `neuroevo.rollouts.eager.bound_controller`) or an ``nn.Module``
+    (``population`` a `neuroevo.module_population` dict)."""
     if isinstance(policy, nn.Module):
         return lambda x, memory: (population_forward(policy, population, x, shared_input=False), None)
-    if hasattr(policy, "step"):
-        return lambda x, memory: policy.step(population, memory, x)
-    if hasattr(policy, "batched_weights"):
-        weights = policy.batched_weights(population)
-        return lambda x, memory: (policy.batched_forward(weights, x), None)
-    return lambda x, memory: (policy(population, x), None)
+    return bound_controller(policy, population)
 
 
 def population_size(population):
