@@ -11,8 +11,9 @@ The compiled rollouts (`neuroevo.rollouts.engine`) call a controller through two
 `kernel_forward(weights, x)` (the outputs for inputs ``x`` of shape ``(P, n_inputs)``);
 `BatchedMLP` writes them as explicit sums, which compile into the plant's loop. A controller
 without them is called as ``controller(genomes, x)`` inside the compiled loop. The plain
-functions `check_sizes`, `check_inputs`, `layer`, `kernel_matrix` and `kernel_layer` are the
-pieces that the recurrent controllers (`neuroevo.recurrent`) share with `BatchedMLP`.
+functions `check_sizes`, `check_inputs`, `halved_layer`, `tanh_layer`, `kernel_matrix` and
+`kernel_layer` are the pieces that the recurrent controllers (`neuroevo.recurrent`) share with
+`BatchedMLP`.
 """
 import torch
 from torch import Tensor
@@ -66,19 +67,12 @@ def check_inputs(x, P, n_inputs):
                          f" and n_inputs = {n_inputs}, got {tuple(x.shape)}")
 
 
-def layer(x, weights, bias):
-    """The inputs of a layer's units, ``(P, B, n_units)``, for inputs ``x`` ``(P, B, n)`` and
-    ``weights`` ``(P, n + 1, n_units)`` whose last row holds the bias node's weights (its value
-    ``bias``): one ``baddbmm``, which adds the bias row in the same kernel."""
-    return torch.baddbmm(bias * weights[:, -1:, :], x, weights[:, :-1, :])
-
-
 def halved_layer(weights, bias):
     """A layer's ``(P, n + 1, units)`` weights (the last row the bias node's) as the pair that
     `tanh_layer` reads: the bias row times the bias node's value, and the matrix, both halved,
     so that tanh of the layer's product is eq. (15)'s f of its input. Halving is exact in binary
-    floating point, so `tanh_layer` gives the bits of ``bipolar_sigmoid(layer(x, weights,
-    bias))`` (tested); a rollout halves once, not every step."""
+    floating point, so `tanh_layer` gives the bits of `bipolar_sigmoid` of the unhalved
+    product, bias row included (tested); a rollout halves once, not every step."""
     return (0.5 * bias) * weights[:, -1:, :], 0.5 * weights[:, :-1, :]
 
 
@@ -102,7 +96,7 @@ def kernel_layer(inputs, neg_w):
     """A layer's activations f(a), ``(P, units)``, for the (P,) columns ``inputs`` and the
     negated `kernel_matrix` ``neg_w`` (one row per input, then the bias row): each unit's input
     is one explicit sum, minus a exactly, fed to eq. (15) as printed, f(a) = 2 / (1 + e^-a) - 1,
-    with `inlined_exp`; equal to ``bipolar_sigmoid`` of `layer` up to round-off, a few units in
+    with `inlined_exp`; equal to `tanh_layer` up to round-off, a few units in
     the last place of 1. Written on the (P, units) block, one op per input rather than one per
     input and unit (tracing the loop costs time in every process, cache or not); the graph pass
     of `neuroevo.rollouts.columns` computes it unit by unit again, each unit's sum in the order

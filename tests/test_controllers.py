@@ -4,7 +4,7 @@ import torch
 from torch import nn
 
 from neuroevo import BatchedMLP, bipolar_sigmoid, load_individual, module_population, population_forward
-from neuroevo.controllers import layer
+from network_checks import unhalved_layer
 
 
 def test_bipolar_sigmoid_is_eq_15():
@@ -51,8 +51,8 @@ def test_halved_weights_give_the_bits_of_the_bipolar_sigmoid_of_each_layer(
     genomes = torch.empty(30, net.n_weights, dtype=dtype).uniform_(-3, 3, generator=g)
     x = 3 * torch.randn(30, batch, n_in, generator=g, dtype=dtype)
     hidden_w, output_w = net.unflatten(genomes)
-    h = bipolar_sigmoid(layer(x, hidden_w, bias)) if n_hidden else x
-    expected = scale * bipolar_sigmoid(layer(h, output_w, bias))
+    h = bipolar_sigmoid(unhalved_layer(x, hidden_w, bias)) if n_hidden else x
+    expected = scale * bipolar_sigmoid(unhalved_layer(h, output_w, bias))
     assert torch.equal(net(genomes, x), expected)
     assert torch.equal(net.batched_forward(net.batched_weights(genomes), x), expected)
 

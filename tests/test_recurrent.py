@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 import torch
+from network_checks import unhalved_layer
 from plant_checks import stabilizer
 
-from neuroevo import BatchedElman, BatchedFullyRecurrent, BatchedMLP, cli
+from neuroevo import BatchedElman, BatchedFullyRecurrent, BatchedMLP, bipolar_sigmoid, cli
 from neuroevo.recipe import RecipeError, SettingError, load_recipe
 from neuroevo.rollouts import engine
 from neuroevo.rollouts.eager import ControllerPolicy, balance_steps, quintic_path, simulate, \
@@ -445,8 +446,6 @@ def test_halved_weights_give_the_bits_of_the_bipolar_sigmoid_of_each_layer(kind,
     them, exact): the bits of f applied to the unhalved products, for one step and for a batch
     of sequences, and `ControllerPolicy`, which lays them out once a rollout, carries the same
     memory."""
-    from neuroevo.controllers import bipolar_sigmoid, layer
-
     g = torch.Generator().manual_seed(6)
     net = NETWORKS[kind](5, 7, 2, output_scale=3.0, bias=0.5)
     genomes = torch.empty(20, net.n_weights, dtype=dtype).uniform_(-3, 3, generator=g)
@@ -455,8 +454,8 @@ def test_halved_weights_give_the_bits_of_the_bipolar_sigmoid_of_each_layer(kind,
         x = 3 * torch.randn(shape, generator=g, dtype=dtype)
         memory = torch.rand(shape[:-1] + (7,), generator=g, dtype=dtype) * 2 - 1
         x3, m3 = (x.unsqueeze(1), memory.unsqueeze(1)) if x.ndim == 2 else (x, memory)
-        h = bipolar_sigmoid(torch.baddbmm(layer(x3, w_in, 0.5), m3, w_rec))
-        y = 3.0 * (bipolar_sigmoid(layer(h, readout.view(20, 8, 2), 0.5)) if kind == "elman"
+        h = bipolar_sigmoid(torch.baddbmm(unhalved_layer(x3, w_in, 0.5), m3, w_rec))
+        y = 3.0 * (bipolar_sigmoid(unhalved_layer(h, readout.view(20, 8, 2), 0.5)) if kind == "elman"
                    else h[..., :2])
         expected = (y.squeeze(1), h.squeeze(1)) if x.ndim == 2 else (y, h)
         got = net.step(genomes, memory, x)
