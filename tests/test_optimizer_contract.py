@@ -1,7 +1,8 @@
 """The torch.optim-shaped contract (docs/design.md, "The public contract"), checked once for every
 optimizer of the registry `neuroevo.optim.OPTIMIZERS`: in-place steps, statistics, exact resume
-through ``torch.load(weights_only=True)``, all-or-nothing ``load_state_dict`` that refuses a
-foreign state, bounds, and bad populations, fitness and hyperparameters named in one error."""
+through ``torch.load(weights_only=True)`` wherever a run is split, all-or-nothing
+``load_state_dict`` that refuses a foreign state, bounds, and bad populations, fitness and
+hyperparameters named in one error."""
 import io
 import math
 
@@ -9,6 +10,7 @@ import pytest
 import torch
 
 from neuroevo import OPTIMIZERS, PopulationOptimizer, real_population
+from neuroevo.optim.cmaes import MAX_CONDITION
 
 # Each optimizer's settings for a small real problem on genes in [-2, 2].
 SETTINGS = {
@@ -70,15 +72,42 @@ def sphere(pieces):
     return fitness
 
 
+def flat(pieces):
+    """Fitness 1 for every individual (the gradient of a constant, for backprop): the fittest
+    string is row 0, where elitism keeps it, so the genetic optimizers stagnate."""
+    pieces = pieces if isinstance(pieces, list) else [pieces]
+
+    def fitness():
+        return 1 + 0 * torch.cat([p.reshape(len(p), -1) for p in pieces], 1).sum(1)
+    return fitness
+
+
+def ridge(pieces):
+    """-|x_0 - 0.5|: only gene 0 counts, so CMA-ES narrows its distribution along gene 0 alone,
+    until the condition number of C reaches MAX_CONDITION and the update lifts it."""
+    return lambda: -(pieces[0][:, 0] - 0.5).abs()
+
+
+def differences(a, b, path="state_dict"):
+    """Where two state dicts differ, tensors to the bit: a list of paths and values."""
+    if isinstance(a, torch.Tensor):
+        equal = isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+        return [] if equal else [f"{path}: {a!r} != {b!r}"]
+    if isinstance(a, dict):
+        if not isinstance(b, dict) or a.keys() != b.keys():
+            return [f"{path}: keys {sorted(map(str, a))} != {b!r}"]
+        return [d for k in a for d in differences(a[k], b[k], f"{path}[{k!r}]")]
+    if isinstance(a, (list, tuple)):
+        if type(a) is not type(b) or len(a) != len(b):
+            return [f"{path}: {a!r} != {b!r}"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in differences(x, y, f"{path}[{i}]")]
+    equal = type(a) is type(b) and (a == b or (a != a and b != b))  # NaN: ASAGA's before its first step
+    return [] if equal else [f"{path}: {a!r} != {b!r}"]
+
+
 def same(a, b):
     """Whether two state dicts are equal, tensors to the bit."""
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return type(a) is type(b) and len(a) == len(b) and all(map(same, a, b))
-    return a == b or (a != a and b != b)  # NaN counters (ASAGA's before its first step)
+    return not differences(a, b)
 
 
 def run(optimizer, pieces, n):
@@ -103,27 +132,79 @@ def test_step_replaces_the_population_in_place_and_reports_what_it_saw(name):
     assert optimizer.step(sphere(pop)).generation == 1
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_a_state_saved_and_loaded_weights_only_continues_exactly(name):
-    pieces = [population()[:, :3].clone(), population(5)[:, :4].reshape(24, 2, 2).clone()]
-    straight = [p.clone() for p in pieces]
-    straight_optimizer = make(name, straight, seed=9)
-    straight_stats = run(straight_optimizer, straight, 8)
+def interleaved(seed=4, size=24):
+    """A population of 10 genes as three views of one storage: two interleaved column views
+    (not contiguous) and a ``(P, 2, 2)`` block."""
+    base = population(seed, size, n_genes=10)
+    return [base[:, 0:6:2], base[:, 1:6:2], base[:, 6:].view(size, 2, 2)]
 
-    optimizer = make(name, pieces, seed=9)
-    stats = run(optimizer, pieces, 4)
+
+# scenario: (fitness, steps, the generations a run is split before, the population, overrides)
+SCENARIOS = {
+    "progress": (sphere, 8, (1, 3, 6), interleaved, {}),
+    # MGA's stagnation counts 1, 2, 3 at generations 1-3 and reaches n_reset = 5 at generation 5,
+    # whose pm is pm0 again: split at 4 during stagnation, at 6 right after the reset. SGA keeps
+    # an elite here, so that its fittest string stays the same too.
+    "stagnation": (flat, 12, (4, 6, 9), interleaved, {"sga": dict(elitism=1)}),
+    # generation 47's update is the first to lift C's condition number, and every later one lifts it
+    "lift": (ridge, 56, (20, 50, 54), lambda: [population(n_genes=2)], {}),
+}
+SPLIT_RUNS = [(name, scenario) for name in NAMES for scenario in ("progress", "stagnation")] + [("cmaes", "lift")]
+
+
+def resumed(optimizer, pieces, name, seed, overrides):
+    """A fresh optimizer, built with another seed on a fresh population, that continues from
+    ``optimizer`` and ``pieces`` saved by ``torch.save`` and read back with ``weights_only``."""
     buffer = io.BytesIO()
     torch.save({"population": pieces, "optimizer": optimizer.state_dict()}, buffer)
     buffer.seek(0)
     saved = torch.load(buffer, weights_only=True)
-    resumed = [torch.zeros_like(p) for p in pieces]
-    fresh = make(name, resumed, seed=12345)  # another seed: the saved state must win
-    for p, q in zip(resumed, saved["population"]):
+    fresh_pieces = [torch.zeros_like(p) for p in pieces]
+    fresh = make(name, fresh_pieces, seed=seed, **overrides)  # another seed: the saved state must win
+    for p, q in zip(fresh_pieces, saved["population"]):
         p.copy_(q)
     fresh.load_state_dict(saved["optimizer"])
-    stats += run(fresh, resumed, 4)
-    assert stats == straight_stats and all(map(torch.equal, resumed, straight))
-    assert same(fresh.state_dict(), straight_optimizer.state_dict())  # every counter restored
+    return fresh, fresh_pieces
+
+
+def assert_the_splits_fall_where_meant(name, scenario, states, stats):
+    """The split points of a scenario are where it means them to be: ``states`` maps each split
+    generation to the uninterrupted run's state there, ``stats`` is its statistics."""
+    if scenario == "stagnation" and "stagnation" in states[min(states)]["state"]:
+        assert any(s["state"]["stagnation"] > 0 for s in states.values())
+    if scenario == "stagnation" and name == "mga":
+        pm0 = states[min(states)]["param_groups"][0]["pm0"]
+        after_reset = [g for g in states if stats[g - 1].pm == pm0 != stats[g - 2].pm]
+        assert after_reset and all(states[g]["state"]["pm"] == pm0 for g in after_reset)
+    if name == "cmaes":
+        assert all(s["state"]["strategy"]["sigma"] != s["param_groups"][0]["sigma0"] for s in states.values())
+    if scenario == "lift":
+        d = states[max(states)]["state"]["strategy"]["D"]
+        assert float((d.max() / d.min()) ** 2) == pytest.approx(MAX_CONDITION, rel=1e-9)
+
+
+@pytest.mark.parametrize("name,scenario", SPLIT_RUNS)
+def test_a_run_split_and_resumed_through_disk_is_the_uninterrupted_run(name, scenario):
+    fitness, n_steps, splits, start, overrides = SCENARIOS[scenario]
+    overrides = overrides.get(name, {})
+    straight = start()
+    whole = make(name, straight, seed=9, **overrides)
+    states, history = {}, []
+    for generation in range(n_steps):
+        if generation in splits:
+            states[generation] = whole.state_dict()
+        history.append((whole.step(fitness(straight)), [p.clone() for p in straight]))
+    assert_the_splits_fall_where_meant(name, scenario, states, [stats for stats, _ in history])
+
+    pieces = start()
+    optimizer = make(name, pieces, seed=9, **overrides)
+    for generation, (stats, population_after) in enumerate(history):
+        if generation in splits:
+            optimizer, pieces = resumed(optimizer, pieces, name, 100 + generation, overrides)
+            assert differences(optimizer.state_dict(), states[generation]) == [], generation
+        assert optimizer.step(fitness(pieces)) == stats, generation
+        assert all(map(torch.equal, pieces, population_after)), generation
+    assert differences(optimizer.state_dict(), whole.state_dict()) == []
 
 
 def foreign_states(name):
@@ -138,7 +219,7 @@ def foreign_states(name):
     for overrides in BAD[name][:2]:
         bad = dict(own, param_groups=[dict(own["param_groups"][0], **overrides)])
         states.append((f"{overrides}", bad, next(iter(overrides))))
-    states.append(("a missing counter", dict(own, state={"best_string": None}), "malformed"))
+    states.append(("a missing counter", dict(own, state={"best_string": None}), "must hold"))
     return states
 
 

@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from neuroevo.optim.base import GenerationStats, check_range
+from neuroevo.optim.base import MAX_COUNT, GenerationStats, check_count, check_positive, check_range
 from neuroevo.optim.genetic import GeneticOptimizer
 from neuroevo.optim.operators import mutate, mutation_mask, one_point_crossover, roulette_select
 
@@ -83,7 +83,9 @@ class ASAGAOptimizer(GeneticOptimizer):
     (elites included, as the closure evaluates whole tensors); it then writes the accepted
     population. ``optimizer.evaluations`` counts the individuals evaluated (2 P a step), so
     comparisons can charge ASAGA for it. A plain fitness tensor is refused (``TypeError``). If
-    the second evaluation fails, the population and generator are restored.
+    anything fails once the step has begun to change state (the second evaluation included),
+    the population, the generator and every counter are restored: a step happens whole or not
+    at all.
 
     Args:
         params: a population tensor ``(P, ...)`` or an iterable of them (or param-group dicts).
@@ -91,7 +93,7 @@ class ASAGAOptimizer(GeneticOptimizer):
         pc_low: crossover probability of pairs holding the fittest string, in [0, pc].
         pm: mutation probability of strings at or below the mean, in [0, 1].
         pm_low: mutation probability of the fittest strings, in [0, pm].
-        t0: initial temperature, > 0, in fitness units.
+        t0: initial temperature, finite > 0, in fitness units.
         cooling: factor applied to the temperature every generation, in (0, 1].
         mutation: ``"gene"`` (default; every gene independently with the string's pm) or
             ``"string"`` (a string mutates at one uniform gene with its pm).
@@ -121,16 +123,11 @@ class ASAGAOptimizer(GeneticOptimizer):
 
     def check_group(self, group):
         super().check_group(group)
-        check_range("pc_low", group["pc_low"], 0, group["pc"])
-        check_range("pm", group["pm"], 0, 1)
-        check_range("pm_low", group["pm_low"], 0, group["pm"])
-        check_range("t0", group["t0"], 0, lo_open=True)
-        check_range("cooling", group["cooling"], 0, 1, lo_open=True)
-
-    def _evaluate(self, closure):
-        fitness = self._fitness(closure)
-        self.evaluations += self.population_size
-        return fitness
+        group["pc_low"] = check_range("pc_low", group["pc_low"], 0, group["pc"])
+        group["pm"] = check_range("pm", group["pm"], 0, 1)
+        group["pm_low"] = check_range("pm_low", group["pm_low"], 0, group["pm"])
+        group["t0"] = check_positive("t0", group["t0"])
+        group["cooling"] = check_range("cooling", group["cooling"], 0, 1, lo_open=True)
 
     def _write_strings(self, pieces, rows):
         for (param, _, _), row in zip(pieces, rows):
@@ -173,24 +170,23 @@ class ASAGAOptimizer(GeneticOptimizer):
                             "population tensors, not a fitness tensor: it writes the offspring "
                             "into them and calls the closure again to judge them against their "
                             f"parents (got {type(closure).__name__})")
-        fitness = self._evaluate(closure)
+        fitness = self._fitness(closure)
         pieces = self._pieces()
         current = [flat.clone() for _, flat, _ in pieces]
         saved = self.generator.get_state(), self.stagnation, self.best_string
-        _, best_changed = self._track_best(fitness)
-        n_elite = self.param_groups[0]["elitism"]
-        elite = torch.argsort(fitness, descending=True, stable=True)[:n_elite]
-        children, own, pc, pm = self._offspring(fitness, current)
-
-        self._write_strings(pieces, [torch.cat((c[elite], child)) for c, child in zip(current, children)])
         try:
-            child_fitness = self._evaluate(closure)[len(elite):]
+            _, best_changed = self._track_best(fitness)
+            n_elite = self.param_groups[0]["elitism"]
+            elite = torch.argsort(fitness, descending=True, stable=True)[:n_elite]
+            children, own, pc, pm = self._offspring(fitness, current)
+            self._write_strings(pieces, [torch.cat((c[elite], child)) for c, child in zip(current, children)])
+            child_fitness = self._fitness(closure)[len(elite):]
+            accept = metropolis_accept(fitness[own], child_fitness, self.temperature, self.generator)
         except BaseException:  # leave the optimizer and the population as they were
             self._write_strings(pieces, current)
             rng_state, self.stagnation, self.best_string = saved
             self.generator.set_state(rng_state)
             raise
-        accept = metropolis_accept(fitness[own], child_fitness, self.temperature, self.generator)
         self._write_strings(pieces, [torch.cat((c[elite], torch.where(accept[:, None], child, c[own])))
                              for c, child in zip(current, children)])
 
@@ -199,6 +195,7 @@ class ASAGAOptimizer(GeneticOptimizer):
         self.pc, self.pm = float(pc.mean()), float(pm.mean())
         self.acceptance_rate = float(accept.double().mean())
         self.temperature *= self.param_groups[0]["cooling"]
+        self.evaluations += 2 * self.population_size
         self.generation += 1
         return stats
 
@@ -207,8 +204,23 @@ class ASAGAOptimizer(GeneticOptimizer):
                     evaluations=self.evaluations, pc=self.pc, pm=self.pm,
                     acceptance_rate=self.acceptance_rate)
 
+    def _check_algorithm_state(self, state):
+        super()._check_algorithm_state(state)
+        # >= 0, not > 0: cooling below 1 takes the temperature to 0.0 after some thousands of
+        # generations, and the Metropolis rule then accepts no worse child
+        check_range("temperature", state["temperature"], 0, math.inf, hi_open=True)
+        check_count("evaluations", state["evaluations"], 0, MAX_COUNT)
+        for key in ("pc", "pm", "acceptance_rate"):  # the means the last step applied
+            value = state[key]
+            if state["generation"] > 0:
+                check_range(key, value, 0, 1)
+            elif not (isinstance(value, float) and math.isnan(value)):
+                raise ValueError(f"{key} must be NaN before the first step, which applies the "
+                                 f"first one, got {value!r}")
+
     def _load_algorithm_state(self, state):
+        super()._load_algorithm_state(state)
         self.temperature = float(state["temperature"])
-        self.evaluations = int(state["evaluations"])
+        self.evaluations = state["evaluations"]
         self.pc, self.pm = float(state["pc"]), float(state["pm"])
         self.acceptance_rate = float(state["acceptance_rate"])

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import torch
 
 from neuroevo.genomes import check_bounds
-from neuroevo.optim.base import GenerationStats, PopulationOptimizer, check_positive, check_range
+from neuroevo.optim.base import (GenerationStats, PopulationOptimizer, check_finite_tensor,
+                                 check_positive, check_range)
 
 LOSSES = {
     "reciprocal": lambda fitness: 1 / fitness,  # the arm: eq. (20)'s error integral itself
@@ -37,6 +38,8 @@ LOSSES = {
     "negative": lambda fitness: -fitness,
 }
 MISSING_GRADIENT = ("raise", "skip")
+ADAM_SETTINGS = ("lr", "betas", "eps")  # what each step takes from param_groups
+ADAM_STATE = ("step", "exp_avg", "exp_avg_sq")  # Adam's state of one tensor
 
 
 class NoGradientError(RuntimeError):
@@ -51,14 +54,30 @@ class BackpropStats(GenerationStats):
     n_dropped: int  # individuals left unchanged because their loss or gradient was not finite
 
 
-def _check_betas(betas):
+def _check_betas(betas, name="betas"):
     try:
         b1, b2 = betas
     except (TypeError, ValueError):
-        raise ValueError(f"betas must be a pair of numbers in [0, 1), got {betas!r}") from None
-    check_range("betas[0]", b1, 0, 1, hi_open=True)
-    check_range("betas[1]", b2, 0, 1, hi_open=True)
-    return float(b1), float(b2)
+        raise ValueError(f"{name} must be a pair of numbers in [0, 1), got {betas!r}") from None
+    return (check_range(f"{name}[0]", b1, 0, 1, hi_open=True),
+            check_range(f"{name}[1]", b2, 0, 1, hi_open=True))
+
+
+def _cloned(value):
+    """``value`` (tensors in nested dicts and lists) with every tensor copied: torch's Adam
+    shares its state tensors with its state dicts both ways and updates them in place."""
+    if isinstance(value, torch.Tensor):
+        return value.clone()
+    if isinstance(value, dict):
+        return {k: _cloned(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_cloned(v) for v in value]
+    return value
+
+
+def _same_setting(a, b):
+    """Whether two plain values are the same, of the same types (``1`` is not ``True``)."""
+    return type(a) is type(b) and repr(a) == repr(b)
 
 
 def individual_gradients(grads, population_size, max_grad_norm=None):
@@ -112,6 +131,7 @@ class BackpropOptimizer(PopulationOptimizer):
 
     nonnegative_fitness = False  # the loss takes any finite fitness (the arm's is > 0 anyway)
     accepts_fitness_values = False  # the gradient flows through its closure
+    takes_gradient = True
 
     def __init__(self, params, *, lr=0.01, betas=(0.9, 0.999), eps=1e-8, loss="reciprocal",
                  max_grad_norm=None, bounds=None, missing_gradient="raise", generator=None):
@@ -123,16 +143,20 @@ class BackpropOptimizer(PopulationOptimizer):
 
     @staticmethod
     def _adam_settings(group):
-        return {"lr": group["lr"], "betas": group["betas"], "eps": group["eps"]}
+        return {key: group[key] for key in ADAM_SETTINGS}
+
+    @staticmethod
+    def _check_adam_settings(group, prefix=""):
+        group["lr"] = check_positive(f"{prefix}lr", group["lr"])
+        group["betas"] = _check_betas(group["betas"], f"{prefix}betas")
+        group["eps"] = check_positive(f"{prefix}eps", group["eps"])
 
     def check_group(self, group):
-        check_positive("lr", group["lr"])
-        group["betas"] = _check_betas(group["betas"])
-        check_positive("eps", group["eps"])
+        self._check_adam_settings(group)
         if group["loss"] not in LOSSES:
             raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {group['loss']!r}")
         if group["max_grad_norm"] is not None:
-            check_positive("max_grad_norm", group["max_grad_norm"])
+            group["max_grad_norm"] = check_positive("max_grad_norm", group["max_grad_norm"])
         if group["missing_gradient"] not in MISSING_GRADIENT:
             raise ValueError(f"missing_gradient must be one of {MISSING_GRADIENT}, "
                              f"got {group['missing_gradient']!r}")
@@ -169,7 +193,10 @@ class BackpropOptimizer(PopulationOptimizer):
         if grads is None:
             self._no_gradient()
             return values, None
-        return values, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
+        # copies: autograd may hand out an expanded tensor (the gradient of a sum), whose entries
+        # share memory, and the clean-up writes the gradients in place
+        return values, [torch.zeros_like(p) if g is None else g.clone(memory_format=torch.contiguous_format)
+                        for p, g in zip(params, grads)]
 
     def _no_gradient(self):
         message = ("the fitness has no gradient with respect to the population: the rollout ran "
@@ -209,7 +236,47 @@ class BackpropOptimizer(PopulationOptimizer):
         return stats
 
     def _algorithm_state(self):
-        return {"adam": self.adam.state_dict()}
+        return {"adam": _cloned(self.adam.state_dict())}
+
+    def _check_algorithm_state(self, state):
+        adam, own = state["adam"], self.adam.state_dict()
+        if not isinstance(adam, dict) or adam.keys() != own.keys():
+            raise ValueError(f"adam must be a torch.optim.Adam state dict, with the keys {sorted(own)}")
+        self._check_adam_groups(adam["param_groups"], own["param_groups"])
+        self._check_adam_moments(adam["state"])
+
+    def _check_adam_groups(self, groups, own):
+        """Adam's settings are this optimizer's: those ``step`` takes from ``param_groups`` in
+        their domain, the others (weight decay, amsgrad, ...) as this optimizer sets them."""
+        if not isinstance(groups, list) or len(groups) != len(own):
+            raise ValueError(f"adam['param_groups'] must be a list of {len(own)} param groups")
+        for i, (group, mine) in enumerate(zip(groups, own)):
+            if not isinstance(group, dict) or group.keys() != mine.keys():
+                raise ValueError(f"adam['param_groups'][{i}] must have the keys {sorted(mine)}")
+            self._check_adam_settings(dict(group), f"adam['param_groups'][{i}]: ")
+            fixed = [k for k in mine if k not in ADAM_SETTINGS and not _same_setting(group[k], mine[k])]
+            if fixed:
+                raise ValueError(f"adam['param_groups'][{i}] must keep this optimizer's {fixed}")
+
+    def _check_adam_moments(self, moments):
+        """Each population tensor's Adam state, where it has one: a whole step count >= 0 and
+        finite moments of its shape, the second >= 0 (Adam divides by its square root)."""
+        params = self.tensors()
+        if not isinstance(moments, dict) or not set(moments) <= set(range(len(params))):
+            raise ValueError(f"adam['state'] must map population tensor indices 0..{len(params) - 1} "
+                             f"to their Adam state")
+        for index, entry in moments.items():
+            name = f"adam['state'][{index}]"
+            if not isinstance(entry, dict) or entry.keys() != set(ADAM_STATE):
+                raise ValueError(f"{name} must have the keys {list(ADAM_STATE)}")
+            check_finite_tensor(f"{name}['step']", entry["step"], ())
+            step = float(entry["step"])
+            if step < 0 or not step.is_integer():
+                raise ValueError(f"{name}['step'] must count steps, a whole number >= 0, got {step}")
+            for key in ("exp_avg", "exp_avg_sq"):
+                check_finite_tensor(f"{name}[{key!r}]", entry[key], params[index].shape)
+            if bool((entry["exp_avg_sq"] < 0).any()):
+                raise ValueError(f"{name}['exp_avg_sq'] must be >= 0: Adam divides by its square root")
 
     def _load_algorithm_state(self, state):
-        self.adam.load_state_dict(state["adam"])
+        self.adam.load_state_dict(_cloned(state["adam"]))

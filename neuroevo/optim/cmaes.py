@@ -12,10 +12,13 @@ import math
 import torch
 
 from neuroevo.genomes import check_bounds
-from neuroevo.optim.base import SamplingOptimizer, check_positive
+from neuroevo.optim.base import SamplingOptimizer, check_finite_tensor, check_positive
 
 
 MAX_CONDITION = 1e14  # the largest condition number of C (pycma's default bound)
+# how far B diag(D^2) B^T may differ from C, and B^T B from I, relative to their largest entry:
+# eigh's rounding leaves about n * 1e-16, measured below 5e-15 for n <= 100
+DECOMPOSITION_TOLERANCE = 1e-9
 
 
 def default_population_size(n_genes):
@@ -81,6 +84,26 @@ def cmaes_update(state, ranked_y, constants, generation):
     return {"mean": mean, "sigma": sigma, "C": C, "p_sigma": p_sigma, "p_c": p_c, "B": B, "D": D}
 
 
+def check_covariance(C, B, D):
+    """Raise ``ValueError`` unless the covariance matrix ``C`` is symmetric (to the bit, as every
+    update leaves it) and positive definite, and ``B diag(D^2) B^T`` is its eigendecomposition:
+    ``B`` orthogonal, ``D > 0``, agreeing with ``C`` to ``DECOMPOSITION_TOLERANCE``. The draws
+    use ``B`` and ``D``, the next update ``C``: the three must describe one distribution."""
+    C, B, D = C.double(), B.double(), D.double()
+    if not bool((D > 0).all()):
+        raise ValueError("strategy['D'] must be > 0: the standard deviations along C's eigenvectors")
+    if not torch.equal(C, C.T):
+        raise ValueError("strategy['C'] must be symmetric")
+    if int(torch.linalg.cholesky_ex(C).info):
+        raise ValueError("strategy['C'] must be positive definite")
+    eye = torch.eye(len(D), dtype=C.dtype, device=C.device)
+    orthogonal = float((B.T @ B - eye).abs().max()) <= DECOMPOSITION_TOLERANCE
+    agrees = float(((B * D**2) @ B.T - C).abs().max()) <= DECOMPOSITION_TOLERANCE * float(C.abs().max())
+    if not (orthogonal and agrees):
+        raise ValueError("strategy['B'] and strategy['D'] must be C's eigendecomposition, "
+                         "C = B diag(D^2) B^T with B orthogonal")
+
+
 class CMAESOptimizer(SamplingOptimizer):
     """CMA-ES over the population's strings: the population size P is lambda (the literature's
     default is `default_population_size`), every hyperparameter of the strategy the tutorial's
@@ -101,6 +124,8 @@ class CMAESOptimizer(SamplingOptimizer):
         generator: the ``torch.Generator`` the draws come from (on the population's device).
     """
 
+    square_matrices = 6  # C, B, C^-1/2, the rank-mu update, eigh's input and output
+
     def __init__(self, params, *, sigma0=0.5, init_range=None, generator=None):
         super().__init__(params, dict(sigma0=sigma0, init_range=init_range), generator)
         if self.population_size < 4:
@@ -117,7 +142,7 @@ class CMAESOptimizer(SamplingOptimizer):
         self._write(self._ask())
 
     def check_group(self, group):
-        check_positive("sigma0", group["sigma0"])
+        group["sigma0"] = check_positive("sigma0", group["sigma0"])
         if group["init_range"] is not None:
             group["init_range"] = check_bounds(group["init_range"], "init_range")
 
@@ -135,14 +160,26 @@ class CMAESOptimizer(SamplingOptimizer):
     def _tell(self, fitness):
         order = torch.argsort(fitness, descending=True, stable=True)[:self.constants["mu"]]
         ranked_y = (self._flat()[order] - self.strategy["mean"]) / self.strategy["sigma"]
+        if not bool(torch.isfinite(ranked_y).all()):  # the strings are the caller's to change
+            raise ValueError("the fittest strings hold NaN or infinite genes (or genes too far from "
+                             "the mean for their steps to be finite); CMA-ES adapts its strategy to "
+                             "the strings themselves and needs them finite")
         self.strategy = cmaes_update(self.strategy, ranked_y, self.constants, self.generation)
 
     def _algorithm_state(self):
         return {"strategy": {k: v.clone() if torch.is_tensor(v) else v for k, v in self.strategy.items()}}
 
+    def _check_algorithm_state(self, state):
+        strategy, n = state["strategy"], self.n_genes
+        if not isinstance(strategy, dict) or strategy.keys() != self.strategy.keys():
+            got = sorted(strategy) if isinstance(strategy, dict) else repr(strategy)
+            raise ValueError(f"strategy must hold {sorted(self.strategy)}, got {got}")
+        for key, shape in [("mean", (n,)), ("p_sigma", (n,)), ("p_c", (n,)), ("C", (n, n)),
+                           ("B", (n, n)), ("D", (n,))]:
+            check_finite_tensor(f"strategy['{key}']", strategy[key], shape)
+        check_positive("strategy['sigma']", strategy["sigma"])
+        check_covariance(strategy["C"], strategy["B"], strategy["D"])
+
     def _load_algorithm_state(self, state):
-        strategy = state["strategy"]
-        if set(strategy) != set(self.strategy) or strategy["mean"].shape != (self.n_genes,):
-            raise ValueError("its strategy does not fit this optimizer's genes")
         self.strategy = {k: v.to(self.device, torch.float64) if torch.is_tensor(v) else float(v)
-                         for k, v in strategy.items()}
+                         for k, v in state["strategy"].items()}

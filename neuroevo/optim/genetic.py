@@ -10,7 +10,7 @@ import math
 import torch
 
 from neuroevo.genomes import check_bounds
-from neuroevo.optim.base import GenerationStats, PopulationOptimizer, check_count, check_range
+from neuroevo.optim.base import MAX_COUNT, GenerationStats, PopulationOptimizer, check_count, check_range
 from neuroevo.optim.operators import mutate, mutation_mask, reproduce
 
 
@@ -27,8 +27,9 @@ class GeneticOptimizer(PopulationOptimizer):
         self.stagnation = 0  # consecutive generations the fittest string has stayed the same
 
     def check_group(self, group):
-        check_range("mutation_scale", group["mutation_scale"], 0, math.inf, lo_open=True, hi_open=True)
-        check_range("pc", group["pc"], 0, 1)
+        group["mutation_scale"] = check_range("mutation_scale", group["mutation_scale"], 0, math.inf,
+                                              lo_open=True, hi_open=True)
+        group["pc"] = check_range("pc", group["pc"], 0, 1)
         check_count("elitism", group["elitism"], 0, self.population_size - 1)
         if group["mutation"] not in ("gene", "string"):
             raise ValueError(f"mutation must be 'gene' or 'string', got {group['mutation']!r}")
@@ -77,5 +78,8 @@ class GeneticOptimizer(PopulationOptimizer):
     def _algorithm_state(self):
         return {"stagnation": self.stagnation}
 
+    def _check_algorithm_state(self, state):
+        check_count("stagnation", state["stagnation"], 0, MAX_COUNT)
+
     def _load_algorithm_state(self, state):
-        self.stagnation = int(state["stagnation"])
+        self.stagnation = state["stagnation"]

@@ -74,10 +74,10 @@ class MGAOptimizer(GeneticOptimizer):
 
     def check_group(self, group):
         super().check_group(group)
-        check_range("pm0", group["pm0"], 0, 1, lo_open=True)
-        check_range("pm_low", group["pm_low"], 0, group["pm0"])
-        check_range("k", group["k"], 1)
-        check_range("k1", group["k1"], 0, 1, lo_open=True)
+        group["pm0"] = check_range("pm0", group["pm0"], 0, 1, lo_open=True)
+        group["pm_low"] = check_range("pm_low", group["pm_low"], 0, group["pm0"])
+        group["k"] = check_range("k", group["k"], 1)
+        group["k1"] = check_range("k1", group["k1"], 0, 1, lo_open=True)
         check_count("n_reset", group["n_reset"], 1, 2**62)
 
     @torch.no_grad()
@@ -96,5 +96,10 @@ class MGAOptimizer(GeneticOptimizer):
     def _algorithm_state(self):
         return dict(super()._algorithm_state(), pm=self.pm)
 
+    def _check_algorithm_state(self, state):
+        super()._check_algorithm_state(state)
+        check_range("pm", state["pm"], 0, 1)  # a probability; pm0 and pm_low may change at a load
+
     def _load_algorithm_state(self, state):
+        super()._load_algorithm_state(state)
         self.pm = float(state["pm"])

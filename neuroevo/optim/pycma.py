@@ -14,7 +14,9 @@ import numpy as np
 import torch
 
 from neuroevo.genomes import check_bounds
-from neuroevo.optim.base import SamplingOptimizer, check_positive
+from neuroevo.optim.base import SamplingOptimizer, check_count, check_finite_tensor, check_positive
+
+SEEDS = 2**31 - 1  # the seed is drawn from range(SEEDS)
 
 
 def _bench_packages():
@@ -60,6 +62,8 @@ class PyCMAOptimizer(SamplingOptimizer):
         generator: the ``torch.Generator`` the seed is drawn from.
     """
 
+    square_matrices = 6  # cma's C, B and their temporaries, as the native CMA-ES
+
     def __init__(self, params, *, sigma0=0.5, init_range=None, generator=None):
         self.cma, self.threadpool_limits = _bench_packages()
         super().__init__(params, dict(sigma0=sigma0, init_range=init_range), generator)
@@ -68,14 +72,12 @@ class PyCMAOptimizer(SamplingOptimizer):
             self.x0 = self._flat().mean(0).cpu()
         else:
             self.x0 = torch.full((self.n_genes,), (init_range[0] + init_range[1]) / 2, dtype=torch.float64)
-        self.seed = int(torch.randint(2**31 - 1, (1,), generator=self.generator,
-                                      device=self.generator.device))
+        self.seed = int(torch.randint(SEEDS, (1,), generator=self.generator, device=self.generator.device))
         self._start()
         self._write(self._ask())
 
     def check_group(self, group):
-        check_positive("sigma0", group["sigma0"])
-        group["sigma0"] = float(group["sigma0"])
+        group["sigma0"] = check_positive("sigma0", group["sigma0"])
         if group["init_range"] is not None:
             group["init_range"] = check_bounds(group["init_range"], "init_range")
 
@@ -108,13 +110,18 @@ class PyCMAOptimizer(SamplingOptimizer):
         return {"x0": self.x0.clone(), "seed": self.seed, "told": self.told.clone(),
                 "cma_version": self.cma.__version__}
 
-    def _load_algorithm_state(self, state):
-        if state["cma_version"] != self.cma.__version__:
-            raise ValueError(f"the state was saved with cma {state['cma_version']}, this is "
+    def _check_algorithm_state(self, state):
+        version = state["cma_version"]
+        if not isinstance(version, str) or version != self.cma.__version__:
+            raise ValueError(f"the state was saved with cma {version!r}, this is "
                              f"cma {self.cma.__version__}: the replay would not be exact")
-        self.x0, self.seed = state["x0"].to(torch.float64), int(state["seed"])
-        if self.x0.shape != (self.n_genes,) or state["told"].shape[1:] != (self.population_size,):
-            raise ValueError("the state dict's strings or population size do not match this optimizer's")
+        check_finite_tensor("x0", state["x0"], (self.n_genes,))
+        check_count("seed", state["seed"], 0, SEEDS - 1)
+        # one row of told fitness a past generation: the replay
+        check_finite_tensor("told", state["told"], (state["generation"], self.population_size))
+
+    def _load_algorithm_state(self, state):
+        self.x0, self.seed = state["x0"].to("cpu", torch.float64).clone(), state["seed"]
         self._start()
         self._ask()
         for fitness in state["told"]:

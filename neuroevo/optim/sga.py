@@ -38,7 +38,7 @@ class SGAOptimizer(GeneticOptimizer):
 
     def check_group(self, group):
         super().check_group(group)
-        check_range("pm", group["pm"], 0, 1)
+        group["pm"] = check_range("pm", group["pm"], 0, 1)
 
     @torch.no_grad()
     def step(self, fitness):

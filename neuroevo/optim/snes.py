@@ -12,7 +12,8 @@ import math
 import torch
 
 from neuroevo.genomes import check_bounds
-from neuroevo.optim.base import SamplingOptimizer, check_positive
+from neuroevo.optim.base import SamplingOptimizer, check_finite_tensor, check_positive
+
 
 def utilities(population_size):
     """The rank-based fitness shaping, fittest first: u_k = max(0, ln(lambda / 2 + 1) - ln k)
@@ -64,10 +65,10 @@ class SNESOptimizer(SamplingOptimizer):
         self._write(self._ask())
 
     def check_group(self, group):
-        check_positive("sigma0", group["sigma0"])
-        check_positive("eta_mean", group["eta_mean"])
+        group["sigma0"] = check_positive("sigma0", group["sigma0"])
+        group["eta_mean"] = check_positive("eta_mean", group["eta_mean"])
         if group["eta_sigma"] is not None:
-            check_positive("eta_sigma", group["eta_sigma"])
+            group["eta_sigma"] = check_positive("eta_sigma", group["eta_sigma"])
         if group["init_range"] is not None:
             group["init_range"] = check_bounds(group["init_range"], "init_range")
 
@@ -88,8 +89,13 @@ class SNESOptimizer(SamplingOptimizer):
     def _algorithm_state(self):
         return {"mean": self.mean.clone(), "sigma": self.sigma.clone(), "draws": self.draws.clone()}
 
+    def _check_algorithm_state(self, state):
+        check_finite_tensor("mean", state["mean"], (self.n_genes,))
+        check_finite_tensor("sigma", state["sigma"], (self.n_genes,))
+        if not bool((state["sigma"] > 0).all()):
+            raise ValueError("sigma must be > 0 in every gene: the standard deviations of the search distribution")
+        check_finite_tensor("draws", state["draws"], (self.population_size, self.n_genes))
+
     def _load_algorithm_state(self, state):
-        if state["mean"].shape != (self.n_genes,) or state["draws"].shape != (self.population_size, self.n_genes):
-            raise ValueError("its search distribution does not fit this optimizer's genes")
         self.mean, self.sigma, self.draws = (state[k].to(self.device, torch.float64)
                                              for k in ("mean", "sigma", "draws"))
