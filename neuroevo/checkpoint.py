@@ -13,11 +13,11 @@ recipe.toml as that file stands, every other check applied. Anything wrong is on
 import hashlib
 import json
 import math
-import os
 import warnings
 
 import torch
 
+from neuroevo.files import FileRefused, open_regular
 from neuroevo.recipe import InputError
 
 # What a resumed run may change: its budget and its logging; every other recipe key is the run's.
@@ -28,6 +28,9 @@ FIELDS = {"population": torch.Tensor, "optimizer": dict, "history": list, "evalu
 # absent from checkpoints written before fingerprints; "task": a stateful task's state (gymnasium)
 OPTIONAL_FIELDS = {"recipe": dict, "fingerprint": str, "task": dict}
 FIX = "restore checkpoint.pt from a copy, or start the run again with another --out"
+# A checkpoint holds at most recipe.MAX_POPULATION x n genes of 8 bytes (run.MAX_POPULATION_GENES
+# genes in all), twice with the optimizer's state, and its history: beyond this, not a checkpoint.
+MAX_BYTES = 8 * 2**30
 
 
 class CheckpointError(InputError):
@@ -54,32 +57,23 @@ def changed_keys(old, new):
             if old.get(section, {}).get(key) != new.get(section, {}).get(key)]
 
 
-def save(payload, path):
-    """Write ``payload`` (a ``str`` as text, else by ``torch.save``) to ``path`` atomically: a
-    kill mid-write leaves the previous file, and a reader (another rank resuming the run) sees
-    the previous file or the new one, never a part of it."""
-    tmp = path.with_name(path.name + ".tmp")
-    if isinstance(payload, str):
-        tmp.write_text(payload)
-    else:
-        torch.save(payload, tmp)
-    os.replace(tmp, path)
-
-
-def _read(path):
-    if path.is_dir():
-        raise CheckpointError(f"{path} is a directory, not a checkpoint; {FIX}")
+def read_data(path, what, fix):
+    """The plain data of the ``torch.save`` file ``path`` (a regular file of at most
+    ``MAX_BYTES``), read with ``weights_only=True``; one ``CheckpointError`` naming ``what``
+    the file should be and ``fix``, the remedy, when it is not readable as such."""
     try:
-        with warnings.catch_warnings():  # torch's warnings on odd files: the error below says it
-            warnings.simplefilter("ignore")
-            return torch.load(path, weights_only=True, map_location="cpu")
-    except PermissionError as error:
-        raise CheckpointError(f"cannot read {path}: {error.strerror}; {FIX}") from None
+        with open_regular(path, MAX_BYTES) as file, warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's warnings on odd files: the error below says it
+            return torch.load(file, weights_only=True, map_location="cpu")
+    except FileNotFoundError:
+        raise CheckpointError(f"no {path.name} in {path.parent}; {fix}") from None
+    except FileRefused as error:
+        raise CheckpointError(f"{path} {error}, not {what}; {fix}") from None
     except Exception as error:  # noqa: BLE001 - torch.load fails in many ways on a damaged
         # file (UnpicklingError, EOFError, RuntimeError, ...), and some of its texts advise
         # unsafe loading: only the kind is shown
-        raise CheckpointError(f"{path} is not a readable neuroevo checkpoint ({type(error).__name__}: "
-                              f"damaged, cut short, or another program's file); {FIX}") from None
+        raise CheckpointError(f"{path} is not a readable {what} ({type(error).__name__}: "
+                              f"damaged, cut short, or another program's file); {fix}") from None
 
 
 def _is_kind(value, kinds):
@@ -160,7 +154,7 @@ def _check_recipe(payload, recipe, path):
 def load(path, recipe, shape, dtype):
     """The checkpoint at ``path``, checked against the run's resolved ``recipe`` and its
     population's ``shape`` and ``dtype``; ``CheckpointError`` says what is wrong."""
-    payload = _read(path)
+    payload = read_data(path, "neuroevo checkpoint", FIX)
     _check_fields(payload, path)
     _check_recipe(payload, recipe, path)
     _check_tensor("population", payload["population"], shape, dtype, path)
@@ -169,11 +163,19 @@ def load(path, recipe, shape, dtype):
     return payload
 
 
-def load_optimizer_state(optimizer, state, path):
-    """``optimizer.load_state_dict(state)``, its refusal turned into one ``CheckpointError``."""
+def load_optimizer_state(optimizer, state, path, table):
+    """``optimizer.load_state_dict(state)``, its refusal turned into one ``CheckpointError``;
+    refused too when the state's hyperparameters are not those the optimizer was built with
+    from the recipe's ``[optimizer]`` ``table`` (a resumed run keeps its recipe)."""
+    built = [{k: v for k, v in group.items() if k != "params"} for group in optimizer.param_groups]
     try:
         optimizer.load_state_dict(state)
     except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as error:
         detail = " ".join(f"{type(error).__name__}: {error}".split())  # one line
         raise CheckpointError(f"{path}: its optimizer state does not fit this run's "
                               f"{type(optimizer).__name__} ({detail}); {FIX}") from None
+    loaded = [{k: v for k, v in group.items() if k != "params"} for group in optimizer.param_groups]
+    differ = sorted({key for old, new in zip(built, loaded) for key in old if old[key] != new[key]})
+    if differ:
+        raise CheckpointError(f"{path}: its optimizer's {', '.join(differ)} differ from the recipe's "
+                              f"optimizer.{differ[0]} = {table.get(differ[0])!r}; {FIX}")

@@ -14,10 +14,19 @@ Every value is checked before any folder is made, each kind of check written onc
   type from the annotation (a boolean is not a number), the range or the choices, then the
   checks that relate fields (the start angle inside the failure angle);
 - ``check_finite``: every number of every table is finite (TOML has ``nan`` and ``inf``);
+- ``check_shape``: no value nested deeper than ``MAX_NESTING`` lists, no string longer than
+  ``MAX_STRING`` characters (the file itself is at most ``MAX_RECIPE_BYTES``);
 - an optimizer checks its own keyword arguments when the run layer builds it.
 
 Any failure is a ``RecipeError`` whose message starts with the recipe key, as the user wrote it
 (``task.angle_limit_deg must be ...``).
+
+A recipe is code where it names code: a setting declared with ``setting(..., code=test)``
+names Python code that building the task imports and runs (the gymnasium task's ``module``,
+``"package.module:function"``, and an ``env_id`` of the form ``"module:Env-v0"``, whose module
+Gymnasium imports). ``named_code`` lists such settings, so that what reads a
+recipe the user did not pass (a run folder's, on ``--resume``; a ``best.pt``'s, on replay)
+can refuse to import it unless the user says so.
 """
 import dataclasses
 import difflib
@@ -26,6 +35,8 @@ import math
 import tomllib
 from pathlib import Path
 
+from neuroevo.files import FileRefused, read_text
+
 SECTIONS = ("task", "population", "optimizer", "run")
 MAX_POPULATION = 1_000_000
 MAX_GENERATIONS = 10**9
@@ -33,6 +44,9 @@ MAX_GENERATIONS = 10**9
 MAX_STEPS = 10**8
 MAX_HIDDEN = 4096
 DTYPES = ("float32", "float64")
+MAX_RECIPE_BYTES = 2**20
+MAX_NESTING = 3  # lists in lists: a value like [[1, 2], [3, 4]] at most
+MAX_STRING = 1000  # characters of one string value
 
 
 class InputError(ValueError):
@@ -67,6 +81,9 @@ class Allowed:
     length: int = None
     item: type = float
     optional: bool = False
+    # whether a value names Python code that building the task imports and runs: None (never),
+    # or a test of the value (``bool``: any value that is set)
+    code: object = None
 
     def describe(self, kind):
         noun = "an integer" if kind is int else "a finite number"
@@ -176,21 +193,58 @@ def build_settings(cls, table, section):
         raise RecipeError(f"{section}.{error}") from None
 
 
-def _numbers(value):
-    """The numbers in a recipe value (itself, or a list's items, nested)."""
+def _leaves(value):
+    """The scalars in a recipe value: itself, or the items of its lists and tables, nested."""
+    if isinstance(value, dict):
+        value = list(value.values())
     if isinstance(value, (list, tuple)):
         for item in value:
-            yield from _numbers(item)
-    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            yield from _leaves(item)
+    else:
         yield value
+
+
+def _depth(value):
+    """How many lists (or tables) deep ``value`` is: 0 for a number, 1 for ``[1]``, 2 for
+    ``[[1]]``; counted level by level, without recursion, up to ``MAX_NESTING + 1``."""
+    depth, level = 0, [value]
+    while depth <= MAX_NESTING:
+        containers = [v for v in level if isinstance(v, (list, tuple, dict))]
+        if not containers:
+            return depth
+        depth += 1
+        level = [item for c in containers for item in (c.values() if isinstance(c, dict) else c)]
+    return depth
+
+
+def check_shape(recipe):
+    """Refuse values nested deeper than ``MAX_NESTING`` and strings longer than
+    ``MAX_STRING``, naming the key; the other checks, which walk values, come after it."""
+    for section, table in recipe.items():
+        for key, value in table.items():
+            if _depth(value) > MAX_NESTING:
+                raise RecipeError(f"{section}.{key} is nested more than {MAX_NESTING} lists deep")
+            if any(isinstance(v, str) and len(v) > MAX_STRING for v in _leaves(value)):
+                raise RecipeError(f"{section}.{key} holds a string of more than {MAX_STRING} characters")
 
 
 def check_finite(recipe):
     """Refuse a NaN or infinite number anywhere in the recipe, naming its key."""
     for section, table in recipe.items():
         for key, value in table.items():
-            if not all(math.isfinite(v) for v in _numbers(value) if isinstance(v, float)):
+            if not all(math.isfinite(v) for v in _leaves(value) if isinstance(v, float)):
                 raise RecipeError(f"{section}.{key} must hold finite numbers, got {value!r}")
+
+
+def named_code(task_cls, table):
+    """``["task.KEY = VALUE", ...]``: the settings of a ``[task]`` table that name code to
+    import (declared with ``setting(..., code=test)``, the test true of the value)."""
+    named = []
+    for field in dataclasses.fields(task_cls):
+        test, value = field.metadata.get("allowed", Allowed()).code, table.get(field.name)
+        if test is not None and isinstance(value, str) and test(value):
+            named.append(f"task.{field.name} = {_toml_value(value)}")
+    return named
 
 
 def optimizer_parameters(optimizer_cls):
@@ -247,6 +301,8 @@ def parse_override(text):
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:  # tomllib parses nested arrays recursively
+        raise RecipeError(f"--set {target.strip()}: the value is nested too deeply") from None
     return section, key.strip(), value
 
 
@@ -271,15 +327,13 @@ def find_recipe(path):
 
 def _read_text(path):
     try:
-        return path.read_text(encoding="utf-8")
+        return read_text(path, MAX_RECIPE_BYTES)
     except FileNotFoundError:
         raise RecipeError(f"no recipe at {path}") from None
-    except IsADirectoryError:
-        raise RecipeError(f"the recipe {path} is a directory; give a recipe's .toml file") from None
+    except FileRefused as error:
+        raise RecipeError(f"the recipe {path} {error}; give a recipe's .toml file") from None
     except UnicodeDecodeError:
         raise RecipeError(f"the recipe {path} is not UTF-8 text; a recipe is a TOML file") from None
-    except OSError as error:
-        raise RecipeError(f"cannot read the recipe {path}: {error.strerror}") from None
 
 
 def load_recipe(path, overrides=()):
@@ -290,6 +344,8 @@ def load_recipe(path, overrides=()):
         recipe = tomllib.loads(_read_text(path))
     except tomllib.TOMLDecodeError as error:
         raise RecipeError(f"{path} is not valid TOML: {error}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively
+        raise RecipeError(f"{path} nests its values too deeply to be a recipe") from None
     for section, table in recipe.items():
         if section not in SECTIONS:
             raise RecipeError(f"unknown table [{section}]{_suggest(section, SECTIONS)}; "
@@ -304,8 +360,18 @@ def load_recipe(path, overrides=()):
     for section in ("task", "optimizer"):
         if "name" not in recipe[section]:
             raise RecipeError(f"{section}.name is required")
+    check_shape(recipe)
     check_finite(recipe)
     return recipe
+
+
+# TOML's basic strings take no control character unescaped (a newline would end the value)
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_string(text):
+    return '"' + "".join(_TOML_ESCAPES.get(c, f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else c)
+                         for c in text) + '"'
 
 
 def _toml_value(value):
@@ -314,9 +380,9 @@ def _toml_value(value):
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + "}"
+        return "{" + ", ".join(f"{_toml_string(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(value)
     return repr(value)
 
 

@@ -6,39 +6,82 @@ default the replay plays the run's test episodes (``task.test_episodes`` reset w
 ``task.test_seed``), so its mean return is the ``test_return`` of the run's summary.json.
 """
 import json
+import math
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from neuroevo.recipe import RecipeError, build_settings
+from neuroevo.checkpoint import CheckpointError, read_data
+from neuroevo.recipe import RecipeError, build_settings, named_code
 from neuroevo.tasks.gymnasium import GymnasiumTask, episode_returns, make_vector_env
 
 STRIP_FRAMES = 8
 VIDEO_FPS = 30
 
 
-def load_best(run_dir):
-    """The run's task (built from the recipe saved in best.pt) and the best.pt dict."""
+BEST_KEYS = {"genome", "fitness", "generation", "merit", "policy_state", "recipe"}
+FIX = "replay a gymnasium run's folder, or run the recipe again"
+
+
+def _check_best(best, path):
+    """Refuse a best.pt that is not a gymnasium run's: its keys and their kinds."""
+    if not isinstance(best, dict) or set(best) != BEST_KEYS:
+        found = sorted(map(str, best)) if isinstance(best, dict) else type(best).__name__
+        raise CheckpointError(f"{path} is not a gymnasium run's best.pt (it holds {found}); {FIX}")
+    recipe, genome = best["recipe"], best["genome"]
+    if not isinstance(recipe, dict) or not isinstance(recipe.get("task"), dict) \
+            or recipe["task"].get("name") != "gymnasium":
+        raise CheckpointError(f"{path} is not a gymnasium run's: replay plays gymnasium policies; {FIX}")
+    if not isinstance(genome, torch.Tensor) or genome.ndim != 1 or genome.dtype != torch.float32 \
+            or not bool(torch.isfinite(genome).all()):
+        raise CheckpointError(f"{path}: its genome is not a finite float32 vector; {FIX}")
+    for key in ("fitness", "merit"):
+        if isinstance(best[key], bool) or not isinstance(best[key], (int, float)) or not math.isfinite(best[key]):
+            raise CheckpointError(f"{path}: its {key} is {best[key]!r}, not a finite number; {FIX}")
+    generation = best["generation"]
+    if isinstance(generation, bool) or not isinstance(generation, int) or generation < 0:
+        raise CheckpointError(f"{path}: its generation is {generation!r}, not a count; {FIX}")
+    if not isinstance(best["policy_state"], dict):
+        raise CheckpointError(f"{path}: its policy state is a {type(best['policy_state']).__name__}; {FIX}")
+
+
+def load_best(run_dir, trust_code=False):
+    """The run's task (built from the recipe saved in best.pt) and the best.pt dict, every
+    part checked before use. The recipe is data: code it names (a policy module) is imported
+    only with ``trust_code``."""
     path = Path(run_dir) / "best.pt"
     if not path.exists():
         raise RecipeError(f"nothing to replay: no best.pt in {run_dir}")
-    best = torch.load(path, weights_only=True)
-    settings = dict(best["recipe"]["task"])
-    if settings.pop("name") != "gymnasium":
-        raise RecipeError(f"{run_dir} is not a gymnasium run: replay plays gymnasium policies")
-    return build_settings(GymnasiumTask, settings, "task"), best
+    best = read_data(path, "gymnasium run's best.pt", FIX)
+    _check_best(best, path)
+    settings = {k: v for k, v in best["recipe"]["task"].items() if k != "name"}
+    code = named_code(GymnasiumTask, settings)
+    if code and not trust_code:
+        raise RecipeError(f"the recipe in {path} names code to import ({'; '.join(code)}); "
+                          "replay imports it only with --trust-code")
+    try:
+        task = build_settings(GymnasiumTask, settings, "task")
+    except RecipeError as error:
+        raise CheckpointError(f"{path}: its recipe cannot be run: {error}") from None
+    if len(best["genome"]) != task.n_genes:
+        raise CheckpointError(f"{path}: its genome has {len(best['genome'])} genes, its recipe's "
+                              f"policy {task.n_genes}; {FIX}")
+    try:
+        task.normalizer_of(best["policy_state"])
+    except ValueError as error:
+        raise CheckpointError(f"{path}: {error}; {FIX}") from None
+    return task, best
 
 
-def replay(run_dir, episodes=None, seed=None, frames=False, video=False):
+def replay(run_dir, episodes=None, seed=None, frames=False, video=False, trust_code=False):
     """Play the best policy of ``run_dir``: ``episodes`` episodes reset with ``seed`` (the run's
     test episodes by default). Returns the returns and their mean; with ``frames``, also a strip
     of frames of the first episode, played alone from ``seed``, saved in the run's figures/;
-    with ``video``, that episode as figures/replay.mp4."""
-    task, best = load_best(run_dir)
+    with ``video``, that episode as figures/replay.mp4. ``trust_code``: see `load_best`."""
+    task, best = load_best(run_dir, trust_code)
     iio = video_module() if video else None  # a missing extra is refused before any work
     episodes = episodes or task.test_episodes
     seed = task.test_seed if seed is None else seed
@@ -101,11 +144,8 @@ def save_frame_strip(images, path):
 
 
 def command(args):
-    """``neuroevo replay`` (neuroevo/cli.py): print the replay as JSON; exit status 2 on a bad folder."""
-    try:
-        result = replay(args.run_dir, args.episodes, args.seed, args.render_frames, args.video)
-    except RecipeError as error:
-        print(f"neuroevo: error: {error}", file=sys.stderr)
-        return 2
+    """``neuroevo replay`` (neuroevo/cli.py): print the replay as JSON; a bad folder or file
+    raises ``InputError``, which the command line prints as one line (exit status 2)."""
+    result = replay(args.run_dir, args.episodes, args.seed, args.render_frames, args.video, args.trust_code)
     print(json.dumps(result, indent=2))
     return 0

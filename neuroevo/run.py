@@ -17,10 +17,17 @@ Everything random comes from one ``torch.Generator`` seeded with the run's seed,
 task's fitness is a deterministic function of the population, so a resumed run ends in
 exactly the state of an uninterrupted one. A resumed run keeps its recipe: only
 ``checkpoint.RESUMABLE`` keys (the budget, logging) may change, by ``--set`` or in recipe.toml.
+
+Nothing the user has is lost and nothing runs that the user did not ask for: a run starts only
+in a folder that holds nothing of another's (``neuroevo.run_folder``), locks it for its life,
+is refused before anything is allocated when its estimated memory (`memory_needed`) exceeds
+the bound, and a resume does not import code its folder's recipe names (`named_code`) unless
+the user trusts it (`Permissions`).
 """
 import dataclasses
 import json
 import math
+import os
 import re
 import time
 from pathlib import Path
@@ -30,14 +37,25 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from neuroevo import checkpoint as checkpoints
-from neuroevo import distributed
+from neuroevo import distributed, interrupts
 from neuroevo.analysis.plots import fitness_curve, pixels
+from neuroevo.files import save, size_text
 from neuroevo.genomes import binary_population, check_bounds, population_diversity, real_population
 from neuroevo.optim import OPTIMIZERS
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
-                             check_optimizer_table, dump_recipe, load_recipe,
+                             check_optimizer_table, dump_recipe, load_recipe, named_code,
                              optimizer_parameters, parse_override)
+from neuroevo.run_folder import RUN_PARTS, FolderLock, check_new_run, check_parts, clear_previous_run
 from neuroevo.tasks import TASKS
+
+
+@dataclasses.dataclass(frozen=True)
+class Permissions:
+    """What the user allows beyond the safe defaults (the command line's flags)."""
+
+    force: bool = False  # start in a folder that holds files (--force; neuroevo.run_folder)
+    trust_code: bool = False  # import the code a run folder's recipe names (--trust-code)
+    max_memory: int = None  # bytes a run may need by `memory_needed` (--max-memory); None: the machine's
 
 
 @dataclasses.dataclass
@@ -99,8 +117,16 @@ def _check_genes(task, population, kwargs):
                               f"{list(gene_range)} ({width:g}), got {step!r}")
 
 
-def resolve(recipe):
-    """Check a loaded recipe and build its task and settings; ``RecipeError`` names a bad key."""
+def untrusted_code(recipe):
+    """The settings of a loaded recipe that name code to import (`neuroevo.recipe.named_code`),
+    as ``"task.KEY = VALUE"`` texts."""
+    return named_code(_named(TASKS, recipe["task"], "task"), recipe["task"])
+
+
+def resolve(recipe, max_memory=None):
+    """Check a loaded recipe and build its task and settings; ``RecipeError`` names a bad key,
+    or says that a run of it would need more memory than ``max_memory`` bytes (None: the
+    machine's; `check_memory`), before anything of the population's size is allocated."""
     task_cls = _named(TASKS, recipe["task"], "task")
     task = build_settings(task_cls, {k: v for k, v in recipe["task"].items() if k != "name"}, "task")
     population = build_settings(PopulationSettings, recipe["population"], "population")
@@ -131,9 +157,50 @@ def resolve(recipe):
                           f"more than {MAX_POPULATION_GENES:.0e} genes; shrink it or the task's network")
     if task.genome == "real":
         _check_genes(task, population, kwargs)
+    check_memory(setup, population.size, max_memory)
     # building the optimizer on a throwaway population checks every hyperparameter
     make_optimizer(setup, initial_population(setup, torch.Generator().manual_seed(0)))
     return setup
+
+
+# The population's genes, as 8-byte values, held at once during a step: the population, its
+# children, the optimizer's float64 rows and their copies, the fittest strings
+GENE_COPIES = 8
+
+
+def memory_needed(setup, batch):
+    """Estimated peak bytes of a generation of ``setup``'s run with ``batch`` individuals
+    evaluated at once: ``GENE_COPIES`` 8-byte copies of their genes, the optimizer's n x n
+    matrices (its ``square_matrices``, n the genes of a string) and the task's own estimate
+    (``memory_estimate``). An estimate, to refuse before allocating what cannot fit."""
+    n, optimizer = setup.task.n_genes, setup.optimizer_cls
+    return (8 * GENE_COPIES * batch * n + 8 * optimizer.square_matrices * n * n
+            + setup.task.memory_estimate(batch, optimizer.takes_gradient))
+
+
+def machine_memory():
+    """The bytes of memory this process may use: the machine's, or its cgroup's limit where
+    that is lower."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+    except OSError:
+        return total
+    return min(total, int(limit)) if limit.isdigit() else total
+
+
+def check_memory(setup, batch, max_memory=None):
+    """Refuse, with one ``RecipeError`` naming ``population.size``, a run whose
+    `memory_needed` for ``batch`` individuals at once exceeds ``max_memory`` bytes (None: the
+    machine's memory)."""
+    need, limit = memory_needed(setup, batch), max_memory or machine_memory()
+    if need > limit:
+        size = setup.population.size
+        together = f" ({batch} individuals evaluated together)" if batch != size else ""
+        bound = "the bound of --max-memory" if max_memory else "this machine's memory"
+        raise RecipeError(f"population.size = {size}{together} with these task settings needs about "
+                          f"{size_text(need)} of memory, more than {size_text(limit)} ({bound}); "
+                          f"shrink the population or the task, or raise the bound with --max-memory GIB")
 
 
 def initial_population(setup, generator):
@@ -178,18 +245,27 @@ def strict_json_values(summary):
     return clean, replaced
 
 
+def _writes(shard):
+    """Whether this process writes the run folder: always, but under torchrun with the
+    population sharded, where rank 0 alone does (``neuroevo.distributed``)."""
+    rank, ranks = distributed.world()
+    return not (shard and ranks > 1) or rank == 0
+
+
 class Run:
     """A recipe's run in a folder: ``Run.start(...)`` or ``Run.resume(folder)``, then ``.run()``.
 
     ``shard``: under torchrun, evaluate the population across the ranks, rank 0 alone writing
     the folder (``neuroevo.distributed``); False runs it whole in this process (a study's seed).
+    The process that writes the folder holds its lock (`neuroevo.run_folder.FolderLock`) from
+    ``start``/``resume`` to ``close`` or ``stop``.
     """
 
     def __init__(self, setup, folder, seed, checkpoint=None, shard=True):
         self.setup, self.folder, self.seed = setup, Path(folder), seed
-        rank, ranks = distributed.world()
-        self.shard = shard and ranks > 1
-        self.writes = not self.shard or rank == 0
+        self.shard = shard and distributed.world()[1] > 1
+        self.writes = _writes(shard)
+        self.lock = self.writer = self.bar = None
         self.generator = torch.Generator().manual_seed(seed)
         self.population = initial_population(setup, self.generator)
         self.optimizer = make_optimizer(setup, self.population, self.generator)
@@ -197,39 +273,61 @@ class Run:
         self.wall_time = 0.0  # seconds spent in generations, over every resumed part
         if checkpoint is not None:
             self.population.copy_(checkpoint["population"])
-            checkpoints.load_optimizer_state(self.optimizer, checkpoint["optimizer"], self.checkpoint_path)
+            checkpoints.load_optimizer_state(self.optimizer, checkpoint["optimizer"], self.checkpoint_path,
+                                             setup.recipe["optimizer"])
+            if self.optimizer.generation != len(checkpoint["history"]):
+                raise checkpoints.CheckpointError(
+                    f"{self.checkpoint_path}: its optimizer is at generation {self.optimizer.generation} "
+                    f"and its history holds {len(checkpoint['history'])}; {checkpoints.FIX}")
             self.history, self.evaluations = checkpoint["history"], checkpoint["evaluations"]
             self.best, self.success_generation = checkpoint["best"], checkpoint["success_generation"]
             self.wall_time = float(checkpoint["wall_time"])
         if hasattr(setup.task, "start"):  # a stateful task (neuroevo.tasks.gymnasium): its seed, its state
-            setup.task.start(seed, None if checkpoint is None else checkpoint.get("task"))
+            try:
+                if checkpoint is not None and "task" not in checkpoint:
+                    raise ValueError("it holds no task state, which this task needs to go on")
+                setup.task.start(seed, None if checkpoint is None else checkpoint["task"])
+            except ValueError as error:
+                raise checkpoints.CheckpointError(f"{self.checkpoint_path}: {error}; {checkpoints.FIX}") from None
 
     @property
     def checkpoint_path(self):
         return self.folder / "checkpoint.pt"
 
     @classmethod
-    def start(cls, recipe_path, folder, seed=0, overrides=(), shard=True):
+    def start(cls, recipe_path, folder, seed=0, overrides=(), shard=True, permissions=Permissions()):
         """A new run of the recipe at ``recipe_path`` (with ``--set`` ``overrides``) in ``folder``."""
-        return cls.start_as(resolve(load_recipe(recipe_path, overrides)), folder, seed, shard)
+        setup = resolve(load_recipe(recipe_path, overrides), permissions.max_memory)
+        return cls.start_as(setup, folder, seed, shard, permissions)
 
     @classmethod
-    def start_as(cls, setup, folder, seed=0, shard=True):
-        """A new run of a resolved recipe in ``folder``, made only once everything is checked."""
+    def start_as(cls, setup, folder, seed=0, shard=True, permissions=Permissions()):
+        """A new run of a resolved recipe in ``folder``, made only once everything is checked:
+        the folder (`neuroevo.run_folder.check_new_run`; ``permissions.force`` starts in a folder
+        that holds files), then, under the folder's lock, the recipe written."""
         folder = Path(folder)
-        if (folder / "checkpoint.pt").exists():
-            raise RecipeError(f"{folder} already holds a run: pass --resume {folder}, or another --out")
+        if _writes(shard):
+            check_new_run(folder, setup.recipe, permissions.force)
         run = cls(setup, folder, seed, shard=shard)
         if run.writes:
             folder.mkdir(parents=True, exist_ok=True)
-            checkpoints.save(dump_recipe(run.setup.recipe), folder / "recipe.toml")
+            run.lock = FolderLock(folder)
+            try:  # again under the lock: another process may have started there meanwhile
+                check_new_run(folder, setup.recipe, permissions.force)
+                if permissions.force:
+                    clear_previous_run(folder)
+                save(dump_recipe(run.setup.recipe), folder / "recipe.toml")
+            except BaseException:
+                run.stop()
+                raise
         return run
 
     @classmethod
-    def resume(cls, folder, overrides=(), shard=True):
+    def resume(cls, folder, overrides=(), shard=True, permissions=Permissions()):
         """The run in ``folder`` continued from its checkpoint. Its recipe is the folder's
         recipe.toml, which must be the one the run started with (the checkpoint's
-        fingerprint); ``overrides`` may change only ``checkpoint.RESUMABLE`` keys."""
+        fingerprint); ``overrides`` may change only ``checkpoint.RESUMABLE`` keys. A recipe
+        that names code to import is refused unless ``permissions.trust_code``."""
         folder = Path(folder)
         if not (folder / "checkpoint.pt").exists():
             raise RecipeError(f"nothing to resume: no checkpoint.pt in {folder}")
@@ -238,18 +336,33 @@ class Run:
             if f"{section}.{key}" not in checkpoints.RESUMABLE:
                 raise RecipeError(f"--set {section}.{key}: a resumed run keeps its recipe except "
                                   f"{', '.join(checkpoints.RESUMABLE)}; start a new run with another --out")
-        return cls.resume_as(resolve(load_recipe(folder / "recipe.toml", overrides)), folder, shard)
+        recipe = load_recipe(folder / "recipe.toml", overrides)
+        code = untrusted_code(recipe)
+        if code and not permissions.trust_code:
+            raise RecipeError(f"the recipe of {folder} names code to import ({'; '.join(code)}); "
+                              "a resume imports it only with --trust-code")
+        return cls.resume_as(resolve(recipe, permissions.max_memory), folder, shard, permissions)
 
     @classmethod
-    def resume_as(cls, setup, folder, shard=True):
+    def resume_as(cls, setup, folder, shard=True, permissions=Permissions()):
         """The run in ``folder`` continued with the resolved recipe ``setup``, which must
-        differ from the run's own in ``checkpoint.RESUMABLE`` keys at most (a seed study's)."""
+        differ from the run's own in ``checkpoint.RESUMABLE`` keys at most (a seed study's).
+        The folder is locked before its checkpoint is read."""
         folder = Path(folder)
-        shape, dtype = population_layout(setup)
-        checkpoint = checkpoints.load(folder / "checkpoint.pt", setup.recipe, shape, dtype)
-        run = cls(setup, folder, checkpoint["seed"], checkpoint, shard)
-        if run.writes:  # the budget it now has, for the next resume
-            checkpoints.save(dump_recipe(setup.recipe), folder / "recipe.toml")
+        lock = FolderLock(folder) if _writes(shard) else None
+        try:
+            if lock is not None:
+                check_parts(folder, RUN_PARTS)
+            shape, dtype = population_layout(setup)
+            checkpoint = checkpoints.load(folder / "checkpoint.pt", setup.recipe, shape, dtype)
+            run = cls(setup, folder, checkpoint["seed"], checkpoint, shard)
+            run.lock = lock
+            if run.writes:  # the budget it now has, for the next resume
+                save(dump_recipe(setup.recipe), folder / "recipe.toml")
+        except BaseException:
+            if lock is not None:
+                lock.release()
+            raise
         return run
 
     def evaluate(self, fitness=None):
@@ -270,10 +383,11 @@ class Run:
             self.success_generation is not None and self.setup.run.stop_on_success)
 
     def open(self, progress=True):
-        """Start logging (TensorBoard from this generation on, the progress bar)."""
+        """Start logging (TensorBoard from this generation on, the progress bar). A summary.json
+        of an earlier part is removed: the run goes on past it, and ``close`` writes a new one."""
         start, total = len(self.history), self.setup.run.generations
-        self.writer = None  # under torchrun only rank 0 writes (see __init__)
-        if self.writes:
+        if self.writes:  # under torchrun only rank 0 writes (see __init__)
+            (self.folder / "summary.json").unlink(missing_ok=True)
             self.writer = SummaryWriter(self.folder / "tensorboard", purge_step=start)
         self.bar = tqdm(total=total, initial=start, disable=not (progress and self.writes),
                         desc=self.folder.name)
@@ -290,21 +404,45 @@ class Run:
             self.checkpoint()
 
     def close(self):
-        """The last checkpoint and the run folder's outputs; returns the summary (None on
-        the ranks that do not write)."""
-        self.bar.close()
-        if not self.writes:
-            return None
-        self.checkpoint()
-        summary = self.finish(self.writer)
-        self.writer.close()
+        """The last checkpoint and the run folder's outputs, then `stop`; returns the summary
+        (None on the ranks that do not write)."""
+        summary = None
+        if self.writes:
+            self.checkpoint()
+            summary = self.finish(self.writer)
+        self.stop()
         return summary
 
+    def stop(self):
+        """End this process's part of the run where it is, as a killed process would: the
+        last checkpoint stays, the log is closed and the folder unlocked. ``close`` ends with
+        it; calling it again does nothing."""
+        if self.bar is not None:
+            self.bar.close()
+        if self.writer is not None:
+            self.writer.close()
+        if self.lock is not None:
+            self.lock.release()
+        self.bar = self.writer = self.lock = None
+
+    def stop_if_asked(self):
+        """At a generation boundary: if a signal asked the run to stop
+        (``neuroevo.interrupts``), write a checkpoint and raise ``Interrupted``."""
+        signum = interrupts.requested()
+        if signum is not None:
+            self.checkpoint()
+            raise interrupts.Interrupted(signum)
+
     def run(self, progress=True):
-        self.open(progress)
-        while not self.finished:
-            self.advance()
-        return self.close()
+        """Every generation up to the budget or the first success; the summary (see ``close``)."""
+        try:
+            self.open(progress)
+            while not self.finished:
+                self.advance()
+                self.stop_if_asked()
+            return self.close()
+        finally:
+            self.stop()
 
     def step(self, generation, writer, fitness=None):
         stats = self.optimizer.step(lambda: self.evaluate(fitness))
@@ -331,7 +469,7 @@ class Run:
     def checkpoint(self):
         if not self.writes:
             return
-        checkpoints.save({
+        save({
             "population": self.population, "optimizer": self.optimizer.state_dict(),
             "history": self.history, "evaluations": self.evaluations, "best": self.best,
             "success_generation": self.success_generation, "seed": self.seed,
@@ -363,7 +501,7 @@ class Run:
 
     def finish(self, writer):
         task, genome = self.setup.task, self.best["genome"]
-        checkpoints.save({**self.best, "recipe": self.setup.recipe}, self.folder / "best.pt")
+        save({**self.best, "recipe": self.setup.recipe}, self.folder / "best.pt")
         if self.setup.run.figures:
             self.draw_figures(writer)
         summary = {
@@ -378,5 +516,5 @@ class Run:
         # strict JSON: a non-finite figure (a diverged controller's) is null, its key listed
         summary, non_finite = strict_json_values(summary)
         summary["non_finite"], summary["diverged"] = non_finite, self.diverged or bool(non_finite)
-        checkpoints.save(json.dumps(summary, indent=2, allow_nan=False) + "\n", self.folder / "summary.json")
+        save(json.dumps(summary, indent=2, allow_nan=False) + "\n", self.folder / "summary.json")
         return summary

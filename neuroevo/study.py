@@ -22,6 +22,12 @@ after another.
 
 Under torchrun (``neuroevo.distributed``) rank r runs the seeds ``seeds[r::N]`` of N ranks in
 the same way, writing their folders, and rank 0 gathers the summaries and writes the table.
+
+The study folder is checked and locked as a run's is (``neuroevo.run_folder``): it must hold
+nothing but a study of the same recipe (its study.json records the recipe), and no other
+study runs in it meanwhile; each seed's folder is checked and locked by its run. Seeds
+evaluated together are refused before any folder is made when their batch's estimated memory
+exceeds the bound (``neuroevo.run.check_memory``).
 """
 import json
 import statistics
@@ -32,8 +38,10 @@ import torch
 from tqdm import tqdm
 
 from neuroevo import distributed
+from neuroevo.files import FileRefused, read_text, save
 from neuroevo.recipe import RecipeError, load_recipe
-from neuroevo.run import Run, resolve
+from neuroevo.run import Permissions, Run, check_memory, resolve
+from neuroevo.run_folder import MAX_JSON_BYTES, FolderLock, check_new_study
 
 NOT_MERITS = ("seed",)
 
@@ -121,71 +129,108 @@ def run_together(runs, progress=True):
     live = [run for run in runs if not run.finished]
     bar = tqdm(total=max(run.setup.run.generations for run in runs), disable=not progress,
                desc=f"{len(runs)} seeds")
-    while live:
-        begun = time.perf_counter()
-        fitness = task.fitness(torch.cat([run.population for run in live]))
-        share = (time.perf_counter() - begun) / len(live)
-        for run, run_fitness in zip(live, fitness.split([len(run.population) for run in live])):
-            run.wall_time += share
-            run.advance(run_fitness)
-        live = [run for run in live if not run.finished]
-        bar.update()
-        bar.set_postfix(running=len(live))
-    bar.close()
-    return [run.close() for run in runs]
+    try:
+        while live:
+            begun = time.perf_counter()
+            fitness = task.fitness(torch.cat([run.population for run in live]))
+            share = (time.perf_counter() - begun) / len(live)
+            for run, run_fitness in zip(live, fitness.split([len(run.population) for run in live])):
+                run.wall_time += share
+                run.advance(run_fitness)
+            for run in live:  # a signal: each run stops at this generation (Run.stop_if_asked)
+                run.stop_if_asked()
+            live = [run for run in live if not run.finished]
+            bar.update()
+            bar.set_postfix(running=len(live))
+        return [run.close() for run in runs]
+    finally:
+        bar.close()
+        for run in runs:
+            run.stop()
 
 
 def _finished_summary(path):
     try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        raise RecipeError(f"{path} is not a readable summary; delete it to run that seed again") from None
+        summary = json.loads(read_text(path, MAX_JSON_BYTES))
+    except (OSError, FileRefused, UnicodeDecodeError, ValueError, RecursionError):
+        summary = None
+    if not isinstance(summary, dict):
+        raise RecipeError(f"{path} is not a readable summary; delete it to run that seed again")
+    return summary
 
 
-def _run_seeds(recipe_path, seeds, folder, overrides, progress, together):
-    """Run (or finish) each of ``seeds`` in this process; ``{seed: summary}``. Every seed is
-    checked (the recipe, the checkpoints to resume) before any new seed's folder is made."""
-    recipe = load_recipe(recipe_path, overrides)
-    finished, resumed, new = {}, [], []
-    for seed in seeds:
-        run_folder = folder / f"seed-{seed}"
-        if (run_folder / "summary.json").exists():
-            finished[seed] = _finished_summary(run_folder / "summary.json")
-        elif (run_folder / "checkpoint.pt").exists():  # the study's recipe, budget aside
-            resumed.append(Run.resume_as(resolve(recipe), run_folder, shard=False))
-        else:
-            new.append((seed, run_folder, resolve(recipe)))
-    pending = resumed + [Run.start_as(setup, run_folder, seed, shard=False) for seed, run_folder, setup in new]
-    # a stateful task (its own seed and statistics per run: neuroevo.tasks.gymnasium) cannot
-    # serve several runs' populations in one batch
-    batchable = pending and pending[0].setup.optimizer_cls.accepts_fitness_values and \
-        not hasattr(pending[0].setup.task, "state_dict")
-    if together and batchable:
-        summaries = run_together(pending, progress)
-    else:
-        summaries = [run.run(progress=progress) for run in pending]
+def _run_seeds(recipe, seeds, folder, permissions, progress, together):
+    """Run (or finish) each of ``seeds`` of the loaded ``recipe`` in this process;
+    ``{seed: summary}``. Every seed is checked (the recipe, the checkpoints to resume, the
+    memory of the seeds together) before any new seed's folder is made."""
+    finished, pending, new = {}, [], {}
+    try:
+        for seed in seeds:
+            run_folder = folder / f"seed-{seed}"
+            if (run_folder / "summary.json").exists():
+                finished[seed] = _finished_summary(run_folder / "summary.json")
+            elif (run_folder / "checkpoint.pt").exists():  # the study's recipe, budget aside
+                pending.append(Run.resume_as(resolve(recipe, permissions.max_memory), run_folder, shard=False))
+            else:
+                new[seed] = resolve(recipe, permissions.max_memory)
+        if not pending and not new:
+            return finished
+        first = pending[0].setup if pending else next(iter(new.values()))
+        # a stateful task (its own seed and statistics per run: neuroevo.tasks.gymnasium) cannot
+        # serve several runs' populations in one batch
+        batched = together and first.optimizer_cls.accepts_fitness_values and not hasattr(first.task, "state_dict")
+        if batched:
+            check_memory(first, first.population.size * (len(pending) + len(new)), permissions.max_memory)
+        pending += [Run.start_as(setup, folder / f"seed-{seed}", seed, False, permissions)
+                    for seed, setup in new.items()]
+        summaries = run_together(pending, progress) if batched else [run.run(progress=progress) for run in pending]
+    finally:  # a failure or a signal: every seed's folder unlocked, its last checkpoint kept
+        for run in pending:
+            run.stop()
     finished.update((run.seed, summary) for run, summary in zip(pending, summaries))
     return finished
 
 
-def run_study(recipe_path, seeds, folder, overrides=(), progress=True, together=True):
+def _claim(folder, recipe, force):
+    """The study folder checked (`check_new_study`), made and locked, and checked again under
+    the lock; the lock."""
+    check_new_study(folder, recipe, force)
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = FolderLock(folder)
+    try:
+        check_new_study(folder, recipe, force)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
+
+
+def run_study(recipe_path, seeds, folder, overrides=(), progress=True, together=True,
+              permissions=Permissions()):
     """Run (or finish) every seed, then write and return the table (None on ranks other than
     0). ``together``: evaluate the seeds' populations in one batch where the optimizer allows
-    it (see the module docstring)."""
+    it (see the module docstring). ``permissions``: as for `neuroevo.run.Run.start`."""
     folder, (rank, ranks) = Path(folder), distributed.world()
     begun = time.perf_counter()
-    parts = distributed.gather_results(lambda: _run_seeds(
-        recipe_path, seeds[rank::ranks], folder, overrides, progress and rank == 0, together),
-        "in the seed study")
-    if rank != 0:
-        return None
-    finished = {seed: summary for part in parts for seed, summary in part.items()}
-    summaries = [finished[seed] for seed in seeds]
-    table = merit_table(summaries)
-    (folder / "study.json").write_text(json.dumps(
-        {"seeds": seeds, "together": together, "processes": ranks,
-         "wall_time_s": round(time.perf_counter() - begun, 3), "table": table, "runs": summaries},
-        indent=2) + "\n")
-    title = f"{Path(recipe_path).name}, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} runs)"
-    (folder / "study.md").write_text(format_table(table, title))
-    return table
+    recipe = load_recipe(recipe_path, overrides)
+    resolved = resolve(recipe, permissions.max_memory).recipe
+    lock = distributed.agreed(lambda: _claim(folder, resolved, permissions.force) if rank == 0 else None,
+                              "starting the study")
+    try:
+        parts = distributed.gather_results(lambda: _run_seeds(
+            recipe, seeds[rank::ranks], folder, permissions, progress and rank == 0, together),
+            "in the seed study")
+        if rank != 0:
+            return None
+        finished = {seed: summary for part in parts for seed, summary in part.items()}
+        summaries = [finished[seed] for seed in seeds]
+        table = merit_table(summaries)
+        save(json.dumps({"seeds": seeds, "together": together, "processes": ranks,
+                         "wall_time_s": round(time.perf_counter() - begun, 3), "recipe": resolved,
+                         "table": table, "runs": summaries}, indent=2) + "\n", folder / "study.json")
+        title = f"{Path(recipe_path).name}, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} runs)"
+        save(format_table(table, title), folder / "study.md")
+        return table
+    finally:
+        if lock is not None:
+            lock.release()

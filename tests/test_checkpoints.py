@@ -28,7 +28,7 @@ def started(tmp_path, name, recipe, overrides):
     run.open(progress=False)
     run.advance()
     run.advance()
-    run.writer.close()
+    run.stop()
     (folder / "summary.json").unlink(missing_ok=True)
     return folder
 
@@ -271,7 +271,6 @@ def test_a_run_killed_anywhere_resumes_bit_identically(kill, uninterrupted, tmp_
         KILLS[kill](victim, patch)
         with pytest.raises(Killed):
             victim.run(progress=False)
-    victim.writer.close()
     assert cli.main(["run", "--resume", str(folder), "--quiet"]) == 0
     resumed = good(folder)
     assert torch.equal(resumed["population"], expected["population"])
@@ -286,11 +285,11 @@ def die_half_way_through_writing(patch, name):
     included) write half the text and raise `Killed`."""
     write_text = Path.write_text
 
-    def dies(path, text):
+    def dies(path, text, **kwargs):
         if path.name.startswith(name):
-            write_text(path, text[:len(text) // 2])
+            write_text(path, text[:len(text) // 2], **kwargs)
             raise Killed
-        return write_text(path, text)
+        return write_text(path, text, **kwargs)
     patch.setattr(Path, "write_text", dies)
 
 
@@ -317,7 +316,6 @@ def test_a_kill_while_the_summary_is_written_leaves_none_and_the_resume_writes_i
         die_half_way_through_writing(patch, "summary.json")
         with pytest.raises(Killed):
             victim.run(progress=False)
-    victim.writer.close()
     assert not (folder / "summary.json").exists()
     assert cli.main(["run", "--resume", str(folder), "--quiet"]) == 0
     summary = json.loads((folder / "summary.json").read_text())
@@ -330,7 +328,7 @@ def test_a_study_resumes_its_seeds_only_with_its_own_recipe(tmp_path, capsys):
     run = Run.start(recipe, out / "seed-1", seed=1, overrides=[s for s in budget if s != "--set"])
     run.open(progress=False)
     run.advance()  # seed 1 stopped after one generation: a checkpoint, no summary
-    run.writer.close()
+    run.stop()
     args = ["run", str(recipe), "--seeds", "0-1", "--out", str(out), "--quiet", *budget]
     before = snapshot(out)
     assert cli.main([*args, "--set", "optimizer.pm0=0.9", "--set", "run.generations=2"]) == 2

@@ -1,5 +1,6 @@
-"""`neuroevo run`: a small-budget smoke run of every shipped recipe, its run-folder outputs,
-and resume after a kill ending exactly where an uninterrupted run ends."""
+"""`neuroevo run`: a small-budget run of every shipped recipe, its run-folder outputs, the same
+run split and resumed ending where it ends, and resume after a kill ending exactly where an
+uninterrupted run ends."""
 import json
 from pathlib import Path
 
@@ -12,9 +13,9 @@ from neuroevo.run import Run
 
 RECIPES = Path(__file__).parent.parent / "recipes"
 # Tiny budgets: the point is that every recipe runs end to end, not what it finds.
-SMALL = ["population.size=8", "run.generations=3", "run.checkpoint_every=2"]
+SMALL = ["population.size=8", "run.generations=8", "run.checkpoint_every=2"]
 TASK_SMALL = {
-    "cart_pole": ["task.max_steps=200", "task.figure_steps=20", "run.stop_on_success=false"],
+    "cart_pole": ["task.max_steps=50", "task.figure_steps=20", "run.stop_on_success=false"],
     "arm": ["task.dt=0.01"],
     "system_identification": [],
     "gymnasium": ["task.max_episode_steps=20", "task.test_episodes=2", "run.stop_on_success=false"],
@@ -27,11 +28,21 @@ def small(recipe_path):
 
 
 @pytest.mark.parametrize("recipe", sorted(RECIPES.glob("*.toml")), ids=lambda p: p.stem)
-def test_every_recipe_runs_and_writes_its_run_folder(recipe, tmp_path):
-    out = tmp_path / "run"
-    assert cli.main(["run", str(recipe), "--out", str(out), "--quiet", *sum((["--set", s] for s in small(recipe)), [])]) == 0
+def test_every_recipe_runs_writes_its_folder_and_resumed_at_two_splits_ends_as_the_whole_run(
+        recipe, tmp_path, same_end):
+    """The whole run's folder, then the same run stopped at generations 3 and 6 (its budget
+    reached, then raised by --resume --set run.generations), which must end to the bit as the
+    whole run: a resume restores every counter of the optimizer (MGA's stagnation of eq. 2,
+    which reaches n_reset = 5 in these runs, whose champions tie at the step cap)."""
+    out, split = tmp_path / "run", tmp_path / "split"
+    overrides = sum((["--set", s] for s in small(recipe)), [])
+    assert cli.main(["run", str(recipe), "--out", str(out), "--quiet", *overrides]) == 0
+    assert cli.main(["run", str(recipe), "--out", str(split), "--quiet", *overrides,
+                     "--set", "run.generations=3", "--set", "run.figures=false"]) == 0
+    for generations in (6, 8):
+        assert cli.main(["run", "--resume", str(split), "--quiet", "--set", f"run.generations={generations}"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["generations"] == 3 and summary["evaluations"] >= 3 * 8
+    assert summary["generations"] == 8 and summary["evaluations"] >= 8 * 8
     best = torch.load(out / "best.pt", weights_only=True)
     assert best["fitness"] == summary["best_fitness"] and best["genome"].ndim == 1
     assert best["recipe"]["optimizer"]["name"] in OPTIMIZERS
@@ -39,7 +50,8 @@ def test_every_recipe_runs_and_writes_its_run_folder(recipe, tmp_path):
     assert len(list((out / "figures").glob("*.png"))) == 2
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))
     checkpoint = torch.load(out / "checkpoint.pt", weights_only=True)
-    assert len(checkpoint["history"]) == 3
+    assert len(checkpoint["history"]) == 8
+    same_end(split, out)
 
 
 def test_the_single_pole_recipe_solves_the_paper_task_quickly(tmp_path):
@@ -85,3 +97,4 @@ def test_cli_errors_are_one_clear_line(tmp_path, capsys):
     cli.main(["run", str(RECIPES / "sysid_sga.toml"), "--out", str(out), "--quiet", "--set", "run.generations=1"])
     assert cli.main(["run", str(RECIPES / "sysid_sga.toml"), "--out", str(out)]) == 2
     assert "already holds a run" in capsys.readouterr().err
+

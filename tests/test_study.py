@@ -82,6 +82,7 @@ def test_a_stopped_study_run_together_resumes_to_the_same_end(tmp_path, same_end
         run.open(progress=False)
         run.advance()
         run.advance()
+        run.stop()
         assert (parts / f"seed-{seed}" / "checkpoint.pt").exists()
     assert cli.main(args + ["--out", str(parts)]) == 0
     for seed in range(4):

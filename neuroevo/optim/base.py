@@ -308,8 +308,8 @@ class PopulationOptimizer(torch.optim.Optimizer):
         if layout != self._layout():
             raise ValueError(f"it holds population tensors {layout}, this optimizer's are {self._layout()}")
         saved_groups = state_dict["param_groups"]
-        if [len(g["params"]) for g in saved_groups] != [len(g["params"]) for g in self.param_groups]:
-            raise ValueError("its param groups do not match this optimizer's")
+        if [g["params"] for g in saved_groups] != [g["params"] for g in self.state_dict()["param_groups"]]:
+            raise ValueError("its param groups do not match this optimizer's (their tensors' indices)")
         candidates = []
         for group, saved in zip(self.param_groups, saved_groups):
             unknown = sorted(saved.keys() - group.keys())

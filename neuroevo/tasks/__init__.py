@@ -9,7 +9,10 @@ A task is a dataclass whose fields are the recipe's ``[task]`` settings. It has 
   cart-poles; tracking and identification have none and spend their whole budget);
 - ``metrics(genome) -> dict`` of scalars logged each generation for the best string;
 - ``figures(genome, history) -> {name: Figure}``, the paper's figures for the best string;
-- ``summary(genome) -> dict``, the final figures of merit written to ``summary.json``.
+- ``summary(genome) -> dict``, the final figures of merit written to ``summary.json``;
+- ``memory_estimate(batch, gradient) -> int``, the estimated peak bytes of a generation's
+  evaluation of ``batch`` individuals (``gradient``: differentiated through, for
+  backpropagation), which the run checks against the memory it may use before it allocates.
 
 A task with a state of its own per run (`GymnasiumTask`: the run's seed and generation count,
 observation statistics) also has ``start(seed, state)`` (called when the run is built, with

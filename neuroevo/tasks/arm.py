@@ -103,6 +103,14 @@ class ArmTask:
                               self.qd_desired[:-1], self.initial_state(len(population)), self.n_steps,
                               record=record)
 
+    def memory_estimate(self, batch, gradient=False):
+        """Estimated peak bytes of a generation's rollouts of ``batch`` controllers: with
+        ``gradient`` (backpropagation through the rollout) every step's states and activations
+        are kept, else a few rows of them; and the figure's joint angles of every step."""
+        step = 8 * (3 * self.hidden + 8 * self.links + 16)
+        kept = self.n_steps if gradient else 4
+        return batch * (8 * self.n_genes + step * kept) + 64 * self.links * self.n_steps
+
     def fitness(self, population):
         if self.needs_reference_rollout(population):  # gradients, or a constrained case: below
             return (1 / self.training_error_integral(population)).to(torch.float64)

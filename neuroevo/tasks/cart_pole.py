@@ -163,6 +163,15 @@ class CartPoleTask:
                                              state0, n_steps)
         return balance_steps(self.plant, self.policy(population), state0, n_steps)
 
+    def memory_estimate(self, batch, gradient=False):
+        """Estimated peak bytes of a generation's rollouts of ``batch`` controllers and the
+        champion's tests: a few rows of states, inputs and activations a controller (a rollout
+        keeps no trajectory), for the batch, the generalization test's start states and the
+        robust starts, and the figure's trajectory of ``figure_steps`` states (``gradient``:
+        the rollouts are not differentiated)."""
+        row = 8 * (self.n_genes + 16 * (self.hidden + 8))
+        return row * (batch + N_STATES + self.robust_starts) + 8 * 16 * self.figure_steps
+
     def fitness(self, population):
         state0 = self.initial_state(len(population))
         if self.fitness_kind == "damping":

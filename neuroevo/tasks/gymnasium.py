@@ -64,6 +64,9 @@ from neuroevo.rollouts.eager import bound_controller
 POLICIES = (*CONTROLLERS, "module")  # "mlp", "elman", "fully_recurrent", "module"
 TRANSFORMS = ("shift", "ranks")
 OBSERVATION_CLIP = 5.0  # standard deviations; keeps a rare extreme observation from saturating the net
+# Bytes of one copy of a vector env: an env's own vectorized implementation holds a copy in a
+# few array entries; a sync vector env holds a whole env (a LunarLander Box2D world: 110 KB)
+COPY_BYTES = {True: 2**10, False: 2**17}
 
 
 def parse_env_kwargs(items):
@@ -91,8 +94,10 @@ def make_vector_env(env_id, num_envs, env_kwargs=None, max_episode_steps=None, *
         mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
         return gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode,
                                   **limit, **(env_kwargs or {}), **make_kwargs)
-    except (gymnasium.error.Error, TypeError, ValueError) as error:
+    except (gymnasium.error.Error, ImportError, TypeError, ValueError) as error:  # a missing extra: ImportError
         raise RecipeError(f"task.env_id {env_id!r}: {error}") from None
+    except Exception as error:  # noqa: BLE001 - the env's own constructor, any failure of it
+        raise RecipeError(f"task.env_id {env_id!r} could not be made ({type(error).__name__}: {error})") from None
 
 
 def observation_size(space):
@@ -163,8 +168,22 @@ class ObservationNormalizer:
                 "var": torch.from_numpy(self.var.copy())}
 
     def load_state_dict(self, state):
-        self.count = int(state["count"])
-        self.mean, self.var = state["mean"].numpy().copy(), state["var"].numpy().copy()
+        """Restore a ``state_dict()``; ``ValueError`` naming what is wrong with one that is not
+        this normalizer's (a count >= 0, a finite float64 mean and a variance >= 0 of its size)."""
+        size = (len(self.mean),)
+        if not isinstance(state, dict) or set(state) != {"count", "mean", "var"}:
+            raise ValueError("the observation statistics are not a normalizer's state")
+        count, mean, var = state["count"], state["mean"], state["var"]
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+            raise ValueError(f"the observation count must be an integer >= 0, got {count!r}")
+        for name, values in (("mean", mean), ("variance", var)):
+            if not isinstance(values, torch.Tensor) or values.shape != size or values.dtype != torch.float64 \
+                    or not bool(torch.isfinite(values).all()):
+                raise ValueError(f"the observations' {name} must be finite float64 values of shape {size}")
+        if bool((var < 0).any()):
+            raise ValueError("the observations' variance must be >= 0")
+        self.count = count
+        self.mean, self.var = mean.numpy().copy(), var.numpy().copy()
 
 
 def flat_to_params(module, genomes):
@@ -312,13 +331,13 @@ class GymnasiumTask:
     unset ``success_return`` take the env spec's values (written out in the run's recipe.toml).
     """
 
-    env_id: str = setting("CartPole-v1")
+    env_id: str = setting("CartPole-v1", code=lambda env_id: ":" in env_id)  # "module:Env-v0" imports module
     env_kwargs: list = setting([], item=str)  # "key=value" strings, values read as TOML
     episodes: int = setting(1, 1, 10_000)  # per individual and generation; fitness is their mean return
     max_episode_steps: int = setting(0, 0, MAX_STEPS)  # 0: the spec's
     policy: str = setting("mlp", choices=POLICIES)
     hidden: int = setting(16, 0, MAX_HIDDEN)
-    module: str = setting("")  # "package.module:function", with policy = "module"
+    module: str = setting("", code=bool)  # "package.module:function", with policy = "module"
     fitness_transform: str = setting("shift", choices=TRANSFORMS)
     normalize_observations: bool = setting(False)
     success_return: float = setting(None, optional=True)  # None: the spec's reward_threshold
@@ -356,7 +375,14 @@ class GymnasiumTask:
         except (ImportError, AttributeError, ValueError):
             raise SettingError("module", f"must name a function as 'package.module:function', "
                                f"got {self.module!r}") from None
-        return factory(self.n_observations, self.n_outputs)
+        try:
+            network = factory(self.n_observations, self.n_outputs)
+        except Exception as error:  # noqa: BLE001 - the user's code, any failure of it
+            raise SettingError("module", f"{self.module!r} raised {type(error).__name__}: {error}") from None
+        if not isinstance(network, nn.Module) or not any(p.is_floating_point() for p in network.parameters()):
+            raise SettingError("module", f"{self.module!r} must return a torch.nn.Module with floating "
+                               f"parameters (the genome), got {type(network).__name__}")
+        return network
 
     # The run's hooks (neuroevo/run.py): its seed, the checkpointed state, the best's policy state.
     def start(self, seed, state=None):
@@ -365,6 +391,16 @@ class GymnasiumTask:
         self.normalizer = ObservationNormalizer(self.n_observations) if self.normalize_observations else None
         self.evaluated_with, self.last_returns, self._champion = self.normalizer, None, (None, None)
         if state is not None:
+            counts = ("seed", "evaluations", "episodes_played", "episodes_to_success")
+            keys = {*counts, "normalizer"} if self.normalizer is not None else set(counts)
+            if not isinstance(state, dict) or set(state) != keys:
+                raise ValueError(f"the task state must hold {sorted(keys)}")
+            for key in counts:
+                value = state[key]
+                if isinstance(value, bool) or not isinstance(value, int) or value < (-1 if key == "episodes_to_success" else 0):
+                    raise ValueError(f"the task state's {key} is {value!r}, not a count")
+            if state["seed"] != seed:
+                raise ValueError(f"the task state is of seed {state['seed']}, the run's is {seed}")
             self.evaluations, self.episodes_played = state["evaluations"], state["episodes_played"]
             self.episodes_to_success = state["episodes_to_success"]
             if self.normalizer is not None:
@@ -405,6 +441,14 @@ class GymnasiumTask:
         vec = self.vector_env(len(genomes) * episodes)
         return episode_returns(vec, self.network, self.population_of(genomes), episodes, seed,
                                self.max_episode_steps, normalizer, observe)
+
+    def memory_estimate(self, batch, gradient=False):
+        """Estimated peak bytes of a generation of ``batch`` policies: its vector env of
+        ``batch x episodes`` copies and the test episodes' (``COPY_BYTES`` a copy), and the
+        policies' parameters."""
+        native = gymnasium.spec(self.env_id).vector_entry_point is not None
+        copies = batch * self.episodes + self.test_episodes
+        return copies * COPY_BYTES[native] + 8 * 4 * batch * self.n_genes
 
     def fitness(self, population):
         frozen = None if self.normalizer is None else self.normalizer.copy()

@@ -44,6 +44,11 @@ class SystemIdentificationTask:
     def decode(self, population):
         return self.encoding.decode(population)
 
+    def memory_estimate(self, batch, gradient=False):
+        """Estimated peak bytes of a generation's fitness of ``batch`` strings: a few float64
+        rows of ``n_samples`` (the simulated output, its errors) a string."""
+        return 8 * 8 * batch * self.n_samples
+
     def fitness(self, population):
         return self.system.fitness(self.decode(population), self.u, self.y)
 
