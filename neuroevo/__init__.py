@@ -11,12 +11,14 @@ from neuroevo.recurrent import BatchedElman, BatchedFullyRecurrent, RecurrentMod
 from neuroevo.optim import (OPTIMIZERS, ASAGAOptimizer, BackpropOptimizer, CMAESOptimizer,
                             GenerationStats, GeneticOptimizer, MGAOptimizer, PopulationOptimizer,
                             PyCMAOptimizer, RandomSearchOptimizer, SGAOptimizer, SNESOptimizer)
+from neuroevo.tasks import StatefulTask, Task
 from neuroevo.tasks.gymnasium import fitness_closure
 
 __all__ = [
     "ASAGAOptimizer", "BackpropOptimizer", "BatchedElman", "BatchedFullyRecurrent", "BatchedMLP",
     "BinaryEncoding", "BinaryField", "RecurrentModule",
     "CMAESOptimizer", "GenerationStats", "GeneticOptimizer", "MGAOptimizer", "OPTIMIZERS",
-    "PopulationOptimizer", "PyCMAOptimizer", "RandomSearchOptimizer", "SNESOptimizer", "SGAOptimizer", "binary_population", "bipolar_sigmoid",
+    "PopulationOptimizer", "PyCMAOptimizer", "RandomSearchOptimizer", "SNESOptimizer", "SGAOptimizer",
+    "StatefulTask", "Task", "binary_population", "bipolar_sigmoid",
     "fitness_closure", "load_individual", "module_population", "population_forward", "real_population",
 ]

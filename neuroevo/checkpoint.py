@@ -124,7 +124,7 @@ def _check_counts(payload, path):
 def _check_best(best, shape, dtype, path):
     if best is None:
         return
-    # a stateful task's best also carries its merit and policy state (neuroevo/tasks/__init__.py)
+    # a stateful task's best also carries its merit and policy state (neuroevo/tasks/protocol.py)
     keys = set(best)
     if keys not in ({"genome", "fitness", "generation"}, {"genome", "fitness", "generation", "merit", "policy_state"}) \
             or not _is_kind(best["fitness"], (float, int)) or not math.isfinite(best["fitness"]):

@@ -33,8 +33,9 @@ from neuroevo.study import format_table, parse_seed, parse_seeds, run_study
 BAD_INPUT, DIVERGED = 2, 3  # exit statuses
 MAX_MESSAGE = 600  # characters of an error line: the middle of a longer one is cut
 MAX_EPISODES = 10_000  # a replay's episodes, as task.test_episodes
-TRUST = ("A recipe is code where it names code: a gymnasium task's policy = \"module\" imports and "
-         "calls the function its task.module names, and an env_id \"module:Env-v0\" imports that "
+TRUST = ("A recipe is code where it names code: a task.name \"package.module:ClassName\" (or an "
+         "installed package's task) imports that task, a gymnasium task's policy = \"module\" imports "
+         "and calls the function its task.module names, and an env_id \"module:Env-v0\" imports that "
          "module. Run only recipes you trust. A run folder's recipe.toml and a best.pt are data: "
          "--resume and replay import the code they name only with --trust-code.")
 
@@ -107,8 +108,8 @@ def build_parser():
                      help="the memory a run may need by its estimate (default: the machine's)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     commands.add_parser("bench", add_help=False,
-                        help="rollout throughput, the engine against eager torch and Gymnasium "
-                             "(options: neuroevo bench --help)")
+                        help="rollout throughput, the compiled rollout against eager torch and "
+                             "Gymnasium (options: neuroevo bench --help)")
     replay = commands.add_parser("replay", help="play a gymnasium run's best.pt (neuroevo.replay)",
                                  epilog=TRUST, allow_abbrev=False)
     replay.add_argument("run_dir", help="the run folder")

@@ -70,7 +70,9 @@ class SettingError(ValueError):
 class Allowed:
     """The values a setting accepts besides its type: an interval for numbers (every number
     must be finite), ``choices`` for anything, ``length`` and ``item`` (their entries' type:
-    numbers by default) for lists, ``optional`` for None."""
+    numbers by default) for lists, ``optional`` for None. ``renamed`` maps a string value the
+    setting no longer takes to the one that replaces it: a recipe that still writes the old
+    value is refused with a line that gives the new one."""
 
     lo: float = -math.inf
     hi: float = math.inf
@@ -78,6 +80,7 @@ class Allowed:
     hi_open: bool = False
     unit: str = ""
     choices: tuple = None
+    renamed: dict = None
     length: int = None
     item: type = float
     optional: bool = False
@@ -120,6 +123,9 @@ def _checked_scalar(key, value, kind, allowed):
         value = float(value)  # TOML's 10 where 10.0 is meant
     if isinstance(value, bool) != (kind is bool) or not isinstance(value, kind):
         raise SettingError(key, f"must be {TYPE_NAMES[kind]}, got {value!r}")
+    if allowed.renamed and value in allowed.renamed:
+        new = allowed.renamed[value]
+        raise SettingError(key, f'= "{value}" is now "{new}"; write {key} = "{new}" in the recipe')
     if allowed.choices is not None and value not in allowed.choices:
         raise SettingError(key, f"must be one of {', '.join(map(repr, allowed.choices))}, got {value!r}")
     if kind in (int, float) and not allowed.contains(value):

@@ -7,7 +7,7 @@ The run folder holds::
                      fingerprint, a stateful task's state (written atomically; checked before
                      use, ``neuroevo.checkpoint``)
     best.pt          the best controller: genome, fitness, generation, recipe (and, for a
-                     stateful task, its merit and policy_state: neuroevo/tasks/__init__.py)
+                     stateful task, its merit and policy_state: neuroevo/tasks/protocol.py)
     summary.json     the final figures of merit, strict JSON: a non-finite one is null and named
                      in ``non_finite``; ``diverged`` when every controller failed (``Run.diverged``)
     figures/*.png    the experiment's figures (also sent to TensorBoard)
@@ -46,7 +46,7 @@ from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build
                              check_optimizer_table, dump_recipe, load_recipe, named_code,
                              optimizer_parameters, parse_override)
 from neuroevo.run_folder import RUN_PARTS, FolderLock, check_new_run, check_parts, clear_previous_run
-from neuroevo.tasks import TASKS
+from neuroevo.tasks import TASKS, StatefulTask, find_task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,17 +117,32 @@ def _check_genes(task, population, kwargs):
                               f"{list(gene_range)} ({width:g}), got {step!r}")
 
 
+def task_class(table):
+    """The task class a recipe's ``[task]`` table names (`neuroevo.tasks.find_task`)."""
+    name = table.get("name")
+    if not isinstance(name, str):
+        raise RecipeError(f"task.name must be a string, got {name!r}")
+    try:
+        return find_task(name)
+    except ValueError as error:
+        raise RecipeError(f"task.name {error}" if str(error).startswith("must") else f"task.name: {error}") from None
+
+
 def untrusted_code(recipe):
-    """The settings of a loaded recipe that name code to import (`neuroevo.recipe.named_code`),
-    as ``"task.KEY = VALUE"`` texts."""
-    return named_code(_named(TASKS, recipe["task"], "task"), recipe["task"])
+    """The settings of a loaded recipe that name code to import, as ``"task.KEY = VALUE"``
+    texts: a task named by import path or entry point, and the settings of a built-in task
+    declared as code (`neuroevo.recipe.named_code`). Nothing is imported to find them."""
+    name = recipe["task"].get("name")
+    if isinstance(name, str) and name not in TASKS:
+        return [f"task.name = {name!r}"]
+    return named_code(task_class(recipe["task"]), recipe["task"])
 
 
 def resolve(recipe, max_memory=None):
     """Check a loaded recipe and build its task and settings; ``RecipeError`` names a bad key,
     or says that a run of it would need more memory than ``max_memory`` bytes (None: the
     machine's; `check_memory`), before anything of the population's size is allocated."""
-    task_cls = _named(TASKS, recipe["task"], "task")
+    task_cls = task_class(recipe["task"])
     task = build_settings(task_cls, {k: v for k, v in recipe["task"].items() if k != "name"}, "task")
     population = build_settings(PopulationSettings, recipe["population"], "population")
     run = build_settings(RunSettings, recipe["run"], "run")
@@ -282,13 +297,10 @@ class Run:
             self.history, self.evaluations = checkpoint["history"], checkpoint["evaluations"]
             self.best, self.success_generation = checkpoint["best"], checkpoint["success_generation"]
             self.wall_time = float(checkpoint["wall_time"])
-        if hasattr(setup.task, "start"):  # a stateful task (neuroevo.tasks.gymnasium): its seed, its state
-            try:
-                if checkpoint is not None and "task" not in checkpoint:
-                    raise ValueError("it holds no task state, which this task needs to go on")
-                setup.task.start(seed, None if checkpoint is None else checkpoint["task"])
-            except ValueError as error:
-                raise checkpoints.CheckpointError(f"{self.checkpoint_path}: {error}; {checkpoints.FIX}") from None
+        try:  # the task's own state (neuroevo.tasks.protocol): empty but for a StatefulTask
+            setup.task.start(seed, None if checkpoint is None else checkpoint.get("task", {}))
+        except ValueError as error:
+            raise checkpoints.CheckpointError(f"{self.checkpoint_path}: {error}; {checkpoints.FIX}") from None
 
     @property
     def checkpoint_path(self):
@@ -451,13 +463,13 @@ class Run:
                   **self.setup.task.metrics(genome)}
         self.history.append(record)
         task = self.setup.task
-        merit = task.merit(genome) if hasattr(task, "merit") else stats.best  # a raw score behind the fitness
+        stateful = isinstance(task, StatefulTask)  # its fitness is relative: a raw merit ranks the best
+        merit = task.merit(genome) if stateful else stats.best
         if self.best is None or merit > self.best.get("merit", self.best["fitness"]):
             self.best = {"genome": genome, "fitness": stats.best, "generation": generation}
-            if hasattr(task, "merit"):  # what the policy needs besides its genome, saved in best.pt
+            if stateful:  # what the policy needs besides its genome, saved in best.pt
                 self.best.update(merit=merit, policy_state=task.policy_state())
-        solved = getattr(task, "solved", None)
-        if self.success_generation is None and solved is not None and solved(genome, stats.best):
+        if self.success_generation is None and task.solved(genome, stats.best):
             self.success_generation = generation
         if writer is None:
             return
@@ -475,7 +487,7 @@ class Run:
             "success_generation": self.success_generation, "seed": self.seed,
             "wall_time": self.wall_time, "recipe": self.setup.recipe,
             "fingerprint": checkpoints.fingerprint(self.setup.recipe),
-            **({"task": self.setup.task.state_dict()} if hasattr(self.setup.task, "state_dict") else {}),
+            "task": self.setup.task.state_dict(),
         }, self.checkpoint_path)
 
     @property
@@ -509,9 +521,9 @@ class Run:
             "seed": self.seed, "generations": len(self.history), "evaluations": self.evaluations,
             "best_fitness": self.best["fitness"], "best_generation": self.best["generation"],
             "wall_time_s": round(self.wall_time, 3),
-            **(task.summary(genome, self.best["policy_state"]) if "policy_state" in self.best else task.summary(genome)),
+            **(task.summary(genome, self.best["policy_state"]) if isinstance(task, StatefulTask) else task.summary(genome)),
         }
-        if hasattr(task, "solved"):
+        if task.has_success_test:
             summary["success_generation"] = self.success_generation
         # strict JSON: a non-finite figure (a diverged controller's) is null, its key listed
         summary, non_finite = strict_json_values(summary)

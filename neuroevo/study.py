@@ -10,7 +10,7 @@ more generations, any other change is refused before any seed runs.
 
 The seeds run together (``run_together``): each generation the populations of every unfinished
 run are evaluated in one batch, one rollout of R times the population rather than R rollouts.
-What that saves depends on the rollout: the fused engine's cost per step barely grows with
+What that saves depends on the rollout: the compiled rollout's cost per step barely grows with
 the batch, so R populations cost little more than one; an eager cart-pole generation lasts as
 long as its longest balancing controller whatever the batch, and the seeds' long rollouts
 seldom coincide, so there it saves little. Each run keeps its own generator, optimizer,
@@ -42,6 +42,7 @@ from neuroevo.files import FileRefused, read_text, save
 from neuroevo.recipe import RecipeError, load_recipe
 from neuroevo.run import Permissions, Run, check_memory, resolve
 from neuroevo.run_folder import MAX_JSON_BYTES, FolderLock, check_new_study
+from neuroevo.tasks import StatefulTask
 
 NOT_MERITS = ("seed",)
 
@@ -178,7 +179,7 @@ def _run_seeds(recipe, seeds, folder, permissions, progress, together):
         first = pending[0].setup if pending else next(iter(new.values()))
         # a stateful task (its own seed and statistics per run: neuroevo.tasks.gymnasium) cannot
         # serve several runs' populations in one batch
-        batched = together and first.optimizer_cls.accepts_fitness_values and not hasattr(first.task, "state_dict")
+        batched = together and first.optimizer_cls.accepts_fitness_values and not isinstance(first.task, StatefulTask)
         if batched:
             check_memory(first, first.population.size * (len(pending) + len(new)), permissions.max_memory)
         pending += [Run.start_as(setup, folder / f"seed-{seed}", seed, False, permissions)

@@ -1,9 +1,8 @@
 """What the continuous-time plants share: parameter checks, shape checks, Euler/RK4 steps.
 
-A plant subclasses `ODEPlant`, sets the class attributes `n_state`, `n_inputs` and
-`state_names`, and implements `_derivative(state, u)`, the continuous-time dynamics
-d(state)/dt written with elementwise torch operations over any leading batch shape.
-`ODEPlant.step` then advances the state by one fixed step `dt` with the chosen integrator.
+`ODEPlant` and `CartPole` are the plant protocol, exported as `plants.ODEPlant` and
+`plants.CartPole`: a plant of the user's own subclasses one of them, and their docstrings say
+what a subclass defines and what it gets. The built-in plants are such subclasses.
 
 Non-finite values are not errors: a NaN or inf in a state or an input propagates through
 `step` unchanged in kind, and `CartPole.failed` reports such a state as failed, so a rollout
@@ -52,7 +51,7 @@ INTEGRATORS = {"euler": euler_step, "rk4": rk4_step}
 
 
 class ODEPlant:
-    """A plant x' = f(x, u) advanced by a fixed-step integrator.
+    """A plant x' = f(x, u) advanced by a fixed-step integrator; the base of a user's plant.
 
     Args:
         dt: integration step in s (> 0); 0.01 s in the paper.
@@ -61,6 +60,34 @@ class ODEPlant:
     Shapes: `state` is (..., n_state) for any leading batch shape; `u` has exactly the batch
     shape when `n_inputs == 1`, and the batch shape plus (n_inputs,) otherwise. Any device and
     dtype; every operation is differentiable in the state and the input.
+
+    A subclass defines:
+
+    - `n_state` (int), `n_inputs` (int) and `state_names` (a tuple of `n_state` names, the
+      state's order, quoted in shape errors), as class attributes;
+    - `_derivative(self, state, u) -> Tensor`: the continuous-time dynamics d(state)/dt, shaped
+      like `state`, for the shapes above (the input already checked). It is written with torch
+      operations over any leading batch shape, taking the state apart with `unbind(-1)` (or
+      `state[..., i]`) and putting the rates together with `stack(..., -1)`, without Python
+      branches on tensor values or `.item()`: the compiled rollout traces it whole
+      (`torch.compile(fullgraph=True)`), and where it cannot, the rollout runs eagerly after
+      one warning;
+    - its physical parameters, if any, as keyword arguments of `__init__`, which calls
+      `super().__init__(dt=dt, integrator=integrator)` and stores each positive parameter with
+      `self._set_positive(name=value)` (`check_parameter` for a zero that is allowed): a bad
+      value raises `ValueError` naming it. The compiled rollout keys its compiled code by
+      the plant's class and its instance attributes, so parameters held as instance
+      attributes (numbers) give a plant of other parameters code of its own; class
+      attributes are constants of the class.
+
+    It gets `step(state, u)`: one step of `dt` with the chosen integrator (`euler_step`, the
+    paper's, or `rk4_step`), the input held over the step; `derivative(state, u)`, the checked
+    `_derivative`; the shape checks `check_state` and `check_input`, which raise `ValueError`
+    naming the expected and the given shape; and both rollout paths: the eager rollouts
+    (`neuroevo.rollouts.eager`) and the compiled rollout (`neuroevo.rollouts.engine`) call
+    the plant's own `step`, so the physics is stated once. A plant whose state is (q, q_dot)
+    of J joints with J inputs runs on the arm's `tracking_error` and
+    `tracking_error_compiled`; a cart-pole subclasses `CartPole`.
     """
 
     n_state: int
@@ -92,6 +119,7 @@ class ODEPlant:
         return self._derivative(state, self.check_input(state, u))
 
     def _derivative(self, state: Tensor, u: Tensor) -> Tensor:
+        """d(state)/dt, shaped like `state`: what a subclass defines (see the class docstring)."""
         raise NotImplementedError
 
     def check_state(self, state: Tensor) -> None:
@@ -118,15 +146,23 @@ class ODEPlant:
 
 
 class CartPole(ODEPlant):
-    """An `ODEPlant` on a cart with a failure test on the track and on every pole angle.
+    """An `ODEPlant` on a cart with a failure test on the track and on every pole angle; the
+    base of a user's cart-pole.
 
     Args:
         angle_limit: failure angle in rad (> 0) applied to every pole; 15 degrees in the paper.
         track_limit: half-length of the track in m (> 0); the paper's track is +-2.4 m.
         dt, integrator: as in `ODEPlant`.
 
-    Subclasses name the state entries holding pole angles in `angle_indices`; the cart
-    position is entry 0.
+    A subclass defines what an `ODEPlant` subclass defines, with the cart position as state
+    entry 0 and one input, the force on the cart in N (`n_inputs = 1`: the cart-pole rollouts
+    drive one force), and `angle_indices`: the state entries that hold pole angles, as a
+    class attribute. Its `__init__`, where it has
+    one, passes `angle_limit` and `track_limit` on to `super().__init__`.
+
+    It gets what an `ODEPlant` gets, and `failed(state)`, the failure test the rollouts count
+    balance steps with: `neuroevo.rollouts.eager.balance_steps` and the compiled
+    `neuroevo.rollouts.engine.balance_steps_compiled` run it as it is.
     """
 
     angle_indices: tuple[int, ...]

@@ -2,7 +2,8 @@
 
 The suite runs the rollouts uncompiled (NEUROEVO_COMPILE=0, inherited by the command-line runs it
 starts): compiling a kernel takes tens of seconds, and the tasks' compiled default falls back to
-exactly the eager arithmetic. The engine's tests ask for the compiler themselves (`compile=True`).
+exactly the eager arithmetic. The compiled rollout's tests ask for the compiler themselves
+(`compile=True`).
 """
 import json
 import os

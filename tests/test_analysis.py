@@ -1,6 +1,7 @@
 """The notebooks' helpers: budget, studies read back from their folders, and plot and table
 building blocks."""
 import math
+import tempfile
 
 import numpy as np
 import pytest
@@ -40,12 +41,13 @@ def test_notebook_budget_reads_the_environment_variable():
         notebook_budget({"NEUROEVO_NOTEBOOK_BUDGET": "tiny"})
 
 
-def test_full_budget_uses_the_repositorys_runs_and_small_a_new_temporary_folder():
+def test_full_budget_uses_the_repositorys_runs_and_small_a_new_temporary_folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the small budget's folders: here
     assert runs_folder("full") == analysis.REPO / "runs" and (analysis.REPO / "recipes").is_dir()
     first, second = runs_folder("small"), runs_folder("small")
-    assert first != second and first.is_dir() and not any(first.iterdir())
+    assert first != second and first.parent == second.parent == tmp_path
+    assert first.is_dir() and not any(first.iterdir())
     assert str(display_path(runs_folder("full") / "x")) == "runs/x" and display_path(first) == first
-    first.rmdir(), second.rmdir()
 
 
 def test_a_study_runs_once_and_is_then_read_from_its_folder(tmp_path, monkeypatch):
@@ -144,7 +146,7 @@ def test_the_generalization_map_lays_the_grid_out_in_blocks_and_sums_to_the_scor
     """With a stand-in rollout that balances the states with x > 0 and theta1_dot < 0: row
     5 i + j of the map is x's i-th and x_dot's j-th value, column 5 k + l theta1's k-th and
     theta1_dot's l-th, and the map sums to the score."""
-    monkeypatch.setattr(engine, "balance_steps_fast",
+    monkeypatch.setattr(engine, "balance_steps_compiled",
                         lambda plant, network, weights, states, n_steps:
                         torch.where((states[:, 0] > 0) & (states[:, 3] < 0), n_steps, n_steps - 1))
     task, genome = recurrent_task(), torch.zeros(10, dtype=torch.float64)

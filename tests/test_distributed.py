@@ -30,12 +30,21 @@ RECURRENT = [str(RECIPES / "double_pole_nonmarkov_recurrent_mga.toml"), "--quiet
                            "run.generations=3", "run.figures=false")), [])]
 
 
-def torchrun(*args):
-    """Launch 2 processes (gloo, a free port: never two tests on one) and wait for them."""
-    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
-               "--rdzv-backend=c10d", "--rdzv-endpoint=localhost:0", *map(str, args)]
-    return subprocess.run(command, capture_output=True, text=True, timeout=180,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+@pytest.fixture
+def torchrun(tmp_path_factory):
+    """``torchrun(*args)``: launch 2 processes (gloo, a free port: never two tests on one) and
+    wait for them. torch elastic's logs go to a folder of this test's own, apart from the run
+    folders (a study folder holds nothing else), instead of a new folder in the system's
+    temporary directory, which torchrun leaves behind."""
+    logs = tmp_path_factory.mktemp("torchelastic")
+
+    def launch(*args):
+        command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
+                   "--rdzv-backend=c10d", "--rdzv-endpoint=localhost:0", f"--log-dir={logs}",
+                   *map(str, args)]
+        return subprocess.run(command, capture_output=True, text=True, timeout=180,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return launch
 
 
 def test_shard_bounds_cover_the_population_once_in_rank_order():
@@ -105,7 +114,7 @@ def one_process_study(tmp_path_factory):
     return folder
 
 
-def test_two_processes_end_exactly_as_one(tmp_path, same_end):
+def test_two_processes_end_exactly_as_one(torchrun, tmp_path, same_end):
     """The population's rows sharded over the ranks; with a recurrent controller each rank's
     rows start from their own zero memory (neuroevo.recurrent)."""
     assert cli.main(["run", *RECURRENT, "--out", str(tmp_path / "one")]) == 0
@@ -116,7 +125,8 @@ def test_two_processes_end_exactly_as_one(tmp_path, same_end):
     assert done.stdout.count("run folder:") == 1  # rank 0 alone reports
 
 
-def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path, same_end, outcome):
+def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(torchrun, tmp_path, same_end,
+                                                                        outcome):
     """ASAGA evaluates twice a generation (parents, then offspring), each sharded: rank 1 fails
     on its 8th evaluation, the offspring of generation 3."""
     assert cli.main(["run", *ASAGA, "--set", "run.generations=5", "--out", str(tmp_path / "one")]) == 0
@@ -134,7 +144,8 @@ def test_a_failing_rank_stops_the_job_and_a_resume_ends_as_one_process(tmp_path,
     same_end(folder, tmp_path / "one")
 
 
-def test_a_seed_study_spread_over_two_processes_ends_as_in_one(one_process_study, tmp_path, same_end):
+def test_a_seed_study_spread_over_two_processes_ends_as_in_one(torchrun, one_process_study, tmp_path,
+                                                               same_end):
     """Rank 0 runs seeds 0 and 2 together in one batch, rank 1 seed 1."""
     done = torchrun("-m", "neuroevo", "run", *SINGLE_POLE, "--seeds", "0-2", "--out", tmp_path)
     assert done.returncode == 0, done.stderr

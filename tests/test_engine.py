@@ -4,8 +4,9 @@ Compiling a kernel takes seconds with a warm torch cache and tens of seconds wit
 the compiled path is checked on small kernels (3 hidden units, 2 steps an iteration, 1 where
 the test is not about the iteration's end) and few of them: the single pole in float32
 (agreement, compaction, early exit: its static and its dynamic-size compile), the double pole
-in float64, the two-link arm in float32, and a plant that only this file defines. The suite runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so
-these tests ask for the compiler with `compile=True`.
+in float64, the two-link arm in float32, and a plant that only this file defines. The suite
+runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so these tests ask for the compiler with
+`compile=True`.
 """
 import json
 import math
@@ -20,11 +21,10 @@ from neuroevo.recipe import RECIPES
 from neuroevo.rollouts import engine
 from neuroevo.benchmarks import rollouts
 from neuroevo.controllers import BatchedMLP, inlined_exp
-from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, tracking_error_fast
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_compiled, tracking_error_compiled
 from neuroevo.rollouts.eager import balance_steps, quintic_path, tracking_error
 from plant_checks import stabilizer
-from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
-from plants._base import CartPole
+from plants import CartPole, DoublePole, OneLinkArm, SinglePole, TwoLinkArm
 
 CART_POLES = {"single": SinglePole, "double": DoublePole}
 ARMS = {"one": OneLinkArm, "two": TwoLinkArm}
@@ -77,9 +77,9 @@ def test_compiled_rollout_equals_the_eager_reference(kind, dtype, shrink, steps_
     plant, network, genomes, state0 = population(kind, dtype)
     ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
     stats = RolloutStats()
-    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, shrink=shrink,
-                                      return_state=True, stats=stats, compile=True,
-                                      steps_per_call=steps_per_call)
+    steps, state = balance_steps_compiled(plant, network, genomes, state0, MAX_STEPS, shrink=shrink,
+                                          return_state=True, stats=stats, compile=True,
+                                          steps_per_call=steps_per_call)
     assert stats.compiled and bool(stats.batch_sizes) == (shrink > 0)
     assert steps.dtype == torch.long and torch.equal(steps, ref_steps)
     assert steps[3] == 0 and steps[4] == 0
@@ -100,11 +100,11 @@ def test_a_row_does_not_depend_on_the_rest_of_its_batch():
     genomes = torch.rand(64, network.n_weights, generator=generator) * 20 - 10
     state0 = (torch.rand(64, 4, generator=generator) - 0.5) * 0.2
     # compacted as a batch of 512 rows or more would be: the kernels of the agreement test above
-    together = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, return_state=True,
-                                  shrink=0.5, **SMALL)
+    together = balance_steps_compiled(plant, network, genomes, state0, MAX_STEPS, return_state=True,
+                                      shrink=0.5, **SMALL)
     for rows in (slice(0, 32), slice(32, 64)):  # each padded to the 64 rows compiled
-        alone = balance_steps_fast(plant, network, genomes[rows], state0[rows], MAX_STEPS,
-                                   return_state=True, shrink=0.5, **SMALL)
+        alone = balance_steps_compiled(plant, network, genomes[rows], state0[rows], MAX_STEPS,
+                                       return_state=True, shrink=0.5, **SMALL)
         assert torch.equal(alone[0], together[0][rows])
         assert torch.equal(alone[1], together[1][rows])
 
@@ -119,8 +119,8 @@ def test_the_loop_exits_early_once_everyone_has_failed():
     genomes = torch.rand(64, network.n_weights, generator=generator) * 20 - 10
     state0 = torch.tensor([0.0, 0.0, 0.1, 0.0]).repeat(64, 1)
     stats = RolloutStats()
-    steps = balance_steps_fast(plant, network, genomes, state0, 100_000, check_every=50,
-                               stats=stats, **SMALL)
+    steps = balance_steps_compiled(plant, network, genomes, state0, 100_000, check_every=50,
+                                   stats=stats, **SMALL)
     last = int(steps.max())  # the last failure is at step last + 1
     assert stats.compiled and last < 1000
     assert stats.steps == -(-(last + 1) // 2) * 2  # the end of that loop iteration (2 steps)
@@ -128,7 +128,7 @@ def test_the_loop_exits_early_once_everyone_has_failed():
 
 
 class PointMassPole(CartPole):
-    """A plant the engine has never seen, defined here with only `_derivative` and the state
+    """A plant the compiled rollout has never seen, defined here with only `_derivative` and the state
     metadata: an inverted pendulum with its mass m at the tip of a massless rod of length l on a
     cart of mass M (the Euler-Lagrange equations of the positions (x, 0) and
     (x + l sin th, l cos th))."""
@@ -156,8 +156,8 @@ def test_a_plant_defined_outside_the_package_gets_the_compiled_path():
     state0 = (torch.rand(48, 4, generator=generator, dtype=torch.float64) - 0.5) * 0.2
     ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
     stats = RolloutStats()
-    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS, compile=True,
-                                      steps_per_call=1, return_state=True, stats=stats)
+    steps, state = balance_steps_compiled(plant, network, genomes, state0, MAX_STEPS, compile=True,
+                                          steps_per_call=1, return_state=True, stats=stats)
     assert stats.compiled and torch.equal(steps, ref_steps)
     assert len(set(steps.tolist())) > 10
     torch.testing.assert_close(state, ref_state, **tolerance(torch.float64))
@@ -167,7 +167,7 @@ def test_a_population_dead_at_the_start_runs_no_step():
     plant = SinglePole()
     network, genomes, state0 = rollouts.population(plant, 20, angle=0.3)
     stats = RolloutStats()
-    steps = balance_steps_fast(plant, network, genomes, state0, 1000, stats=stats)
+    steps = balance_steps_compiled(plant, network, genomes, state0, 1000, stats=stats)
     assert steps.tolist() == [0] * 20
     assert stats.steps == 0 and stats.calls == 0
 
@@ -203,7 +203,7 @@ def test_with_compilation_disabled_the_arm_path_is_tracking_error(kind, dtype, m
     monkeypatch.setenv(engine.COMPILE_ENV, "0")
     args = arm_population(kind, dtype)
     stats = RolloutStats()
-    error = tracking_error_fast(*args[:-1], torque_scale=args[-1], stats=stats)
+    error = tracking_error_compiled(*args[:-1], torque_scale=args[-1], stats=stats)
     assert not stats.compiled and torch.equal(error, arm_reference(*args))
 
 
@@ -227,7 +227,7 @@ def test_float64_kernels_are_built_for_avx2_only_where_torch_runs_avx512():
 @pytest.mark.slow  # compiles
 @pytest.mark.skipif(engine.float64_simdlen(torch.float64) is None, reason="needs AVX-512")
 def test_compiled_float64_sin_cos_and_exp_are_the_same_bits_on_avx2_and_avx512():
-    """What lets the engine build its float64 kernels for AVX2 (`engine.float64_simdlen`)
+    """What lets the compiled rollout build its float64 kernels for AVX2 (`engine.float64_simdlen`)
     without changing a result: angles and the network's activations, zero, NaN and huge."""
     generator = torch.Generator().manual_seed(0)
     x = torch.cat(((torch.rand(500_000, generator=generator, dtype=torch.float64) * 2 - 1) * 4,
@@ -260,8 +260,8 @@ def test_with_compilation_disabled_the_eager_path_runs_and_equals_balance_steps(
     assert not engine.compile_enabled()
     plant, network, genomes, state0 = population(kind, dtype, size=200, seed=2, hidden=10)
     stats = RolloutStats()
-    steps, state = balance_steps_fast(plant, network, genomes, state0, MAX_STEPS,
-                                      return_state=True, stats=stats)
+    steps, state = balance_steps_compiled(plant, network, genomes, state0, MAX_STEPS,
+                                          return_state=True, stats=stats)
     ref_steps, ref_state = reference(plant, network, genomes, state0, MAX_STEPS)
     assert not stats.compiled and stats.calls == stats.steps and stats.batch_sizes
     assert torch.equal(steps, ref_steps)  # the same operations: exactly equal
@@ -281,7 +281,7 @@ def test_a_compiler_failure_is_one_line_and_a_log_and_falls_back_to_eager(monkey
     plant, network, genomes, state0 = population("double", torch.float64, size=40)
     stats = RolloutStats()
     with pytest.warns(RuntimeWarning, match="no C.. compiler") as caught:
-        steps = balance_steps_fast(plant, network, genomes, state0, 300, stats=stats, compile=True)
+        steps = balance_steps_compiled(plant, network, genomes, state0, 300, stats=stats, compile=True)
     message = str(caught[0].message)
     assert "\n" not in message and str(log) in message and len(message) < 400
     assert log.read_text().count("compiler output line") >= 5000  # the whole text, in the log
@@ -289,20 +289,20 @@ def test_a_compiler_failure_is_one_line_and_a_log_and_falls_back_to_eager(monkey
     assert torch.equal(steps, reference(plant, network, genomes, state0, 300)[0])
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the failure is remembered: no second try, no warning
-        balance_steps_fast(plant, network, genomes, state0, 300, compile=True)
+        balance_steps_compiled(plant, network, genomes, state0, 300, compile=True)
     args = arm_population("one", torch.float64)
     with pytest.warns(RuntimeWarning, match="no C.. compiler"):
-        assert torch.equal(tracking_error_fast(*args[:-1], torque_scale=args[-1], compile=True),
+        assert torch.equal(tracking_error_compiled(*args[:-1], torque_scale=args[-1], compile=True),
                            arm_reference(*args))
 
 
 def test_shrinking_and_check_intervals_change_only_the_work():
     plant, network, genomes, state0 = population("single", torch.float32, size=200, seed=3)
-    base = balance_steps_fast(plant, network, genomes, state0, 700, compile=False, shrink=0)
+    base = balance_steps_compiled(plant, network, genomes, state0, 700, compile=False, shrink=0)
     for shrink in (0.0, 0.9):
         stats = RolloutStats()
-        steps = balance_steps_fast(plant, network, genomes, state0, 700, compile=False,
-                                   shrink=shrink, check_every=7, stats=stats)
+        steps = balance_steps_compiled(plant, network, genomes, state0, 700, compile=False,
+                                       shrink=shrink, check_every=7, stats=stats)
         assert torch.equal(steps, base)
         assert bool(stats.batch_sizes) == (shrink > 0)
         assert all(size % engine.ALIGN == 0 for size in stats.batch_sizes)
@@ -311,18 +311,18 @@ def test_shrinking_and_check_intervals_change_only_the_work():
 def test_bad_arguments_raise():
     plant, network, genomes, state0 = population("single", torch.float32, size=8)
     with pytest.raises(ValueError, match="max_steps"):
-        balance_steps_fast(plant, network, genomes, state0, -1)
+        balance_steps_compiled(plant, network, genomes, state0, -1)
     with pytest.raises(ValueError, match="4 inputs"):
-        balance_steps_fast(plant, BatchedMLP(6, 10, 1), genomes, state0, 10)
+        balance_steps_compiled(plant, BatchedMLP(6, 10, 1), genomes, state0, 10)
     with pytest.raises(ValueError, match="state0 must have shape"):
-        balance_steps_fast(plant, network, genomes, state0[:4], 10)
+        balance_steps_compiled(plant, network, genomes, state0[:4], 10)
     with pytest.raises(ValueError, match="dtype"):
-        balance_steps_fast(plant, network, genomes, state0.double(), 10)
+        balance_steps_compiled(plant, network, genomes, state0.double(), 10)
     with pytest.raises(ValueError, match="steps_per_call"):
-        balance_steps_fast(plant, network, genomes, state0, 10, steps_per_call=0)
+        balance_steps_compiled(plant, network, genomes, state0, 10, steps_per_call=0)
     args = arm_population("two", torch.float32, size=4)
     with pytest.raises(ValueError, match="torque_scale"):
-        tracking_error_fast(*args[:-1], torque_scale=[1.0, 2.0, 3.0])
+        tracking_error_compiled(*args[:-1], torque_scale=[1.0, 2.0, 3.0])
 
 
 @pytest.mark.slow  # imports gymnasium and times every rollout kind
@@ -341,15 +341,15 @@ def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypat
             "generation", "arms", "notes"} <= set(result)
     methods = {(r["plant"], r["dtype"], r["method"]) for r in result["rows"]}
     assert {(plant, dtype, method) for plant in ("SinglePole", "DoublePole")
-            for dtype in ("float32", "float64") for method in ("engine", "eager")} <= methods
-    assert ("UserPole", "float32", "engine") in methods
+            for dtype in ("float32", "float64") for method in ("compiled", "eager")} <= methods
+    assert ("UserPole", "float32", "compiled") in methods
     double = next(r for r in result["ratios"] if r["plant"] == "DoublePole" and r["dtype"] == "float64")
-    assert double["engine_over_single_pole"] > 0 and double["engine_over_float32"] > 0
+    assert double["compiled_over_single_pole"] > 0 and double["compiled_over_float32"] > 0
     for row in result["rows"]:
         assert row["steps_per_s"] > 0 and 1 <= row["peak_mb"] < 2 and row["population"] == 16
-        assert row["steps"] == (60 if row["method"] == "engine" else 50)
+        assert row["steps"] == (60 if row["method"] == "compiled" else 50)
         assert row["steps_per_s"] == pytest.approx(16 * row["steps"] / row["seconds"])
-    assert {"engine_s", "eager_s", "best_steps", "mean_steps"} <= set(result["generation"])
+    assert {"compiled_s", "eager_s", "best_steps", "mean_steps"} <= set(result["generation"])
     assert result["generation"]["best_steps"] == result["generation"]["best_steps_eager"]
     assert {a["recipe"] for a in result["arms"]} == {"arm1_mga.toml", "arm2_mga.toml"}
     assert not result["compiled"] and "eager fallback" in printed
@@ -377,11 +377,11 @@ def test_the_benchmarks_peak_memory_counts_what_a_run_holds_at_once():
 
 @pytest.mark.parametrize("task_name, settings", [("cart_pole", dict(max_steps=300)),
                                                  ("arm", dict(dt=0.01))])
-def test_tasks_use_the_engine_unless_the_recipe_says_eager(task_name, settings, monkeypatch):
+def test_tasks_use_the_compiled_rollout_unless_the_recipe_says_eager(task_name, settings, monkeypatch):
     from neuroevo.tasks import TASKS
 
     calls = []
-    for name in ("balance_steps_fast", "tracking_error_fast"):
+    for name in ("balance_steps_compiled", "tracking_error_compiled"):
         real = getattr(engine, name)
 
         def spy(*args, real=real, **kwargs):
@@ -389,13 +389,13 @@ def test_tasks_use_the_engine_unless_the_recipe_says_eager(task_name, settings, 
             return real(*args, compile=False, **kwargs)
 
         monkeypatch.setattr(engine, name, spy)
-    fused = TASKS[task_name](**settings)
+    compiled = TASKS[task_name](**settings)
     eager = TASKS[task_name](**settings, rollout="eager")
     genomes = torch.rand(8, eager.n_genes, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    assert torch.equal(eager.fitness(genomes), fused.fitness(genomes))  # eager fallback: exact
-    assert len(calls) == 1 and fused.rollout == "fused"
-    with pytest.raises(ValueError, match="rollout must be one of"):
-        TASKS[task_name](rollout="compiled")
+    assert torch.equal(eager.fitness(genomes), compiled.fitness(genomes))  # eager fallback: exact
+    assert len(calls) == 1 and compiled.rollout == "compiled"
+    with pytest.raises(ValueError, match="rollout must be one of 'eager', 'compiled', got 'jit'"):
+        TASKS[task_name](rollout="jit")
 
 
 @pytest.mark.slow  # compiles
@@ -420,7 +420,7 @@ def test_the_two_link_arms_compiled_tracking_error_equals_the_eager_one_up_to_it
         task = setup.task
 
         def compiled(genomes, stats=None):
-            return tracking_error_fast(
+            return tracking_error_compiled(
                 task.plant, task.network, genomes, task.q_desired[:-1], task.qd_desired[:-1],
                 task.initial_state(len(genomes)), task.n_steps, torque_scale=task.torque_scale,
                 compile=True, steps_per_call=1, stats=stats or RolloutStats())

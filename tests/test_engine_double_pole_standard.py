@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from neuroevo.controllers import BatchedMLP
-from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_compiled
 from neuroevo.rollouts.eager import balance_steps
 from plants import DoublePole
 
@@ -26,10 +26,10 @@ def test_compiled_rollout_equals_the_eager_one_on_moderate_weights():
     state0 = (torch.rand(64, 6, generator=generator, dtype=torch.float64) - 0.5) * 0.2
     expected = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, 1499)
     stats = RolloutStats()
-    steps, state = balance_steps_fast(plant, network, genomes, state0, 1499, steps_per_call=1,
-                                      compile=True, shrink=0.0, return_state=True, stats=stats)
+    steps, state = balance_steps_compiled(plant, network, genomes, state0, 1499, steps_per_call=1,
+                                          compile=True, shrink=0.0, return_state=True, stats=stats)
     assert stats.compiled and torch.equal(steps, expected)
     assert len(set(steps.tolist())) > 15  # failure times spread out
-    _, eager_state = balance_steps_fast(plant, network, genomes, state0, 1499, compile=False,
-                                        return_state=True)
+    _, eager_state = balance_steps_compiled(plant, network, genomes, state0, 1499, compile=False,
+                                            return_state=True)
     torch.testing.assert_close(state, eager_state, rtol=1e-10, atol=1e-12)

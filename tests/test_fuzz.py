@@ -121,6 +121,8 @@ def tally(cases, capsys, tmp_path):
 
 
 def assert_clean(counts):
+    """No case but clean refusals and valid values; the counts by kind printed (pytest -s)."""
+    print(f"\nfuzz: {sum(map(len, counts.values()))} cases, {({k: len(v) for k, v in sorted(counts.items())})}")
     bad = {kind: cases[:5] for kind, cases in counts.items()
            if kind not in ("refused", "valid accepted", "valid refused")}
     assert not bad, bad

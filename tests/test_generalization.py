@@ -49,7 +49,7 @@ def test_the_score_counts_the_grid_states_balanced_for_1000_steps(monkeypatch):
         seen.update(weights=weights, states=states, n_steps=n_steps)
         return torch.where(states[:, 0] > 0, 1000, 999)
 
-    monkeypatch.setattr(engine, "balance_steps_fast", rollout)
+    monkeypatch.setattr(engine, "balance_steps_compiled", rollout)
     assert generalization_score(task, genome) == 250  # 2 of the 5 x values are positive
     assert torch.equal(generalization_passes(task, genome), generalization_states()[:, 0] > 0)
     assert seen["n_steps"] == GRID_STEPS and torch.equal(seen["states"], generalization_states(6, torch.float32))

@@ -1,8 +1,6 @@
 """Every numbered notebook runs top to bottom in a clean kernel at the small budget, from
 notebooks/ (as `make notebooks` runs them), shows its plots, and computes what it says."""
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import nbformat
@@ -41,18 +39,20 @@ PROBES = {
 }
 
 
-def execute(name, monkeypatch):
-    """Run notebook ``name`` at the small budget; its executed cells and its probe's values."""
+def execute(name, monkeypatch, tmp_path):
+    """Run notebook ``name`` at the small budget; its executed cells and its probe's values.
+    The kernel's temporary directory is ``tmp_path``, so the small budget's runs (a new
+    temporary folder, `runs_folder`) are made there."""
     monkeypatch.setenv(BUDGET_ENV, "small")
     monkeypatch.setenv("NEUROEVO_COMPILE", "0")  # short rollouts: no compile to wait for
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
     notebook = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
     notebook.cells.append(nbformat.v4.new_code_cell(f"import json\nprint(json.dumps({PROBES[name]}))"))
     NotebookClient(notebook, timeout=300, kernel_name="python3",
                    resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
     probe = json.loads(notebook.cells[-1].outputs[0]["text"])
     runs = Path(probe["runs"])
-    assert runs.is_relative_to(tempfile.gettempdir()), f"the small budget wrote to {runs}"
-    shutil.rmtree(runs)
+    assert runs.is_relative_to(tmp_path), f"the small budget wrote to {runs}"
     return notebook.cells[:-1], probe
 
 
@@ -71,28 +71,28 @@ def test_every_committed_notebook_shows_its_plots(name):
     assert images(nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4).cells) >= 1
 
 
-def test_quickstart_improves_the_users_network(monkeypatch):
-    cells, probe = execute("00_quickstart", monkeypatch)
+def test_quickstart_improves_the_users_network(monkeypatch, tmp_path):
+    cells, probe = execute("00_quickstart", monkeypatch, tmp_path)
     assert probe["last"] > probe["first"]
     assert images(cells) >= 1
 
 
-def test_system_identification_compares_the_three_algorithms(monkeypatch):
-    cells, probe = execute("01_system_identification", monkeypatch)
+def test_system_identification_compares_the_three_algorithms(monkeypatch, tmp_path):
+    cells, probe = execute("01_system_identification", monkeypatch, tmp_path)
     assert probe["rows"] == ["true", "nearest representable", "SGA", "ASAGA", "MGA"]
     assert probe["generations"] == {name: [6] for name in ("SGA", "ASAGA", "MGA")}
     assert images(cells) >= 3
 
 
-def test_cart_pole_runs_both_algorithms_on_both_tasks(monkeypatch):
-    cells, probe = execute("02_cart_pole", monkeypatch)
+def test_cart_pole_runs_both_algorithms_on_both_tasks(monkeypatch, tmp_path):
+    cells, probe = execute("02_cart_pole", monkeypatch, tmp_path)
     assert probe["rows"] == 4 and probe["seeds"] == [2, 2, 2, 2]
     assert probe["states"] == [4, 4, 6, 6]  # seed 0's controllers of both tasks, simulated
     assert images(cells) >= 4
 
 
-def test_arm_notebook_tabulates_every_case_and_bp_gets_no_gradient_from_a_black_box(monkeypatch):
-    cells, probe = execute("03_robot_arm_mga_vs_bp", monkeypatch)
+def test_arm_notebook_tabulates_every_case_and_bp_gets_no_gradient_from_a_black_box(monkeypatch, tmp_path):
+    cells, probe = execute("03_robot_arm_mga_vs_bp", monkeypatch, tmp_path)
     rows = {(arm, case, method): updates for arm, case, method, updates in probe["rows"]}
     assert len(rows) == 10
     assert rows["2-link", "black box", "BP"] == 0  # no gradient, no update
@@ -100,8 +100,8 @@ def test_arm_notebook_tabulates_every_case_and_bp_gets_no_gradient_from_a_black_
     assert images(cells) >= 3
 
 
-def test_the_ablation_switches_each_rule_off(monkeypatch):
-    cells, probe = execute("04_what_mga_changes", monkeypatch)
+def test_the_ablation_switches_each_rule_off(monkeypatch, tmp_path):
+    cells, probe = execute("04_what_mga_changes", monkeypatch, tmp_path)
     capped, pm = probe["capped"], probe["pm"]
     assert capped["both (the recipe)"] > 0 and capped["capping only"] > 0
     assert capped["adaptive pm only"] == 0 and capped["neither"] == 0
@@ -111,19 +111,19 @@ def test_the_ablation_switches_each_rule_off(monkeypatch):
     assert images(cells) >= 4
 
 
-def test_gymnasium_notebook_evolves_by_hand_and_from_the_recipe_and_replays(monkeypatch):
-    cells, probe = execute("05_gymnasium", monkeypatch)
+def test_gymnasium_notebook_evolves_by_hand_and_from_the_recipe_and_replays(monkeypatch, tmp_path):
+    cells, probe = execute("05_gymnasium", monkeypatch, tmp_path)
     assert probe["by_hand"] == 3 and probe["seeds"] == [0, 1]
     assert probe["replayed"] == probe["reported"]
     assert images(cells) >= 3
 
 
-def test_memory_notebook_reads_the_memory_and_maps_the_625_states(monkeypatch):
+def test_memory_notebook_reads_the_memory_and_maps_the_625_states(monkeypatch, tmp_path):
     """At the small budget the champion is barely trained, so only the structure is asserted:
     a 1,000-action trajectory with the 2 units' memory and 3 observed inputs, held-out estimates
     of the 3 velocities for the second half from both readouts, and the map of the 625 states
     (that its count is the generalization score: tests/test_analysis.py)."""
-    cells, probe = execute("06_memory", monkeypatch)
+    cells, probe = execute("06_memory", monkeypatch, tmp_path)
     assert probe["seeds"] == [0]
     assert probe["shapes"] == [[1001, 6], [1001, 3], [1001, 3], [501, 3], [501, 3]]  # 3 units of memory
     assert probe["r2"] == [3, 3] and probe["grid"] == [25, 25]

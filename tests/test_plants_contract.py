@@ -7,7 +7,9 @@ import pytest
 import torch
 from plant_checks import rollout
 
-from plants import DoublePole, OneLinkArm, SinglePole, TwoLinkArm
+import plants
+from plants import DoublePole, ODEPlant, OneLinkArm, SinglePole, TwoLinkArm
+from plants import _base as plants_base
 
 PLANTS = [SinglePole, DoublePole, OneLinkArm, TwoLinkArm]
 INTEGRATORS = ["euler", "rk4"]
@@ -135,3 +137,50 @@ def test_defaults_are_the_papers_step_and_integrator(plant_class):
     plant = plant_class()
     assert (plant.dt, plant.integrator) == (0.01, "euler")
     assert len(plant.state_names) == plant.n_state
+
+
+class DampedOscillator(ODEPlant):
+    """A user's plant on the public bases: a unit mass on a spring k with damping c, forced by
+    u, x'' = -k x - c x' + u. Only the state metadata, the parameters and `_derivative`."""
+
+    n_state, n_inputs, state_names = 2, 1, ("x", "x_dot")
+
+    def __init__(self, *, k=4.0, c=0.4, dt=0.01, integrator="rk4"):
+        super().__init__(dt=dt, integrator=integrator)
+        self._set_positive(k=k, c=c)
+
+    def _derivative(self, state, u):
+        x, x_dot = state.unbind(-1)
+        return torch.stack((x_dot, -self.k * x - self.c * x_dot + u), -1)
+
+
+def test_the_plant_bases_are_exported_by_plants():
+    assert (plants.ODEPlant, plants.CartPole) == (plants_base.ODEPlant, plants_base.CartPole)
+    assert {"ODEPlant", "CartPole"} <= set(plants.__all__)
+
+
+def test_a_users_plant_on_the_public_base_follows_its_closed_form_solution():
+    """Unforced, x(t) = e^(-g t) (x0 cos(w t) + (v0 + g x0) / w sin(w t)) with g = c / 2 and
+    w = sqrt(k - g^2); RK4 at 10 ms stays within 5e-8 of it over 3 s (measured 8.7e-9; Euler
+    6e-2). One Euler step is state + dt x'; the base checks the parameters and the shapes."""
+    plant = DampedOscillator()
+    state0 = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.5, -2.0]], dtype=torch.float64)
+    state = state0
+    for _ in range(300):
+        state = plant.step(state, torch.zeros(3, dtype=torch.float64))
+    t, g = 3.0, plant.c / 2
+    w = math.sqrt(plant.k - g**2)
+    x0, v0 = state0.unbind(-1)
+    b = (v0 + g * x0) / w
+    x = math.exp(-g * t) * (x0 * math.cos(w * t) + b * math.sin(w * t))
+    x_dot = math.exp(-g * t) * (v0 * math.cos(w * t) - (w * x0 + g * b) * math.sin(w * t))
+    torch.testing.assert_close(state, torch.stack((x, x_dot), -1), rtol=0, atol=5e-8)
+
+    euler = DampedOscillator(integrator="euler")
+    u = torch.tensor([0.5, -1.0, 2.0], dtype=torch.float64)
+    expected = state0 + 0.01 * torch.stack((v0, -4.0 * x0 - 0.4 * v0 + u), -1)
+    torch.testing.assert_close(euler.step(state0, u), expected, rtol=1e-15, atol=1e-15)
+    with pytest.raises(ValueError, match=r"^k must be a finite positive number"):
+        DampedOscillator(k=-1.0)
+    with pytest.raises(ValueError, match=r"state must have shape \(\.\.\., 2\) ordered \('x', 'x_dot'\)"):
+        plant.step(torch.zeros(3, 3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64))

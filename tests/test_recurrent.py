@@ -15,7 +15,7 @@ from neuroevo.recipe import RecipeError, SettingError, load_recipe
 from neuroevo.rollouts import engine
 from neuroevo.rollouts.eager import ControllerPolicy, balance_steps, quintic_path, simulate, \
     tracking_error
-from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, tracking_error_fast
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_compiled, tracking_error_compiled
 from neuroevo.run import resolve
 from neuroevo.tasks.arm import ArmTask
 from neuroevo.tasks.cart_pole import CartPoleTask
@@ -212,13 +212,13 @@ def test_eager_compaction_keeps_each_rows_memory(kind):
     plant, net, genomes, state0 = single_pole_population(kind)
     expected = balance_steps(plant, forces(net, genomes), state0, 700)
     stats = RolloutStats()
-    steps = balance_steps_fast(plant, net, genomes, state0, 700, compile=False, shrink=0.9,
-                               check_every=7, stats=stats)
+    steps = balance_steps_compiled(plant, net, genomes, state0, 700, compile=False, shrink=0.9,
+                                   check_every=7, stats=stats)
     assert stats.batch_sizes and torch.equal(steps, expected)
     assert len(set(steps.tolist())) > 10
 
 
-def test_the_compiled_engine_refuses_a_controller_with_memory_but_no_kernel_form():
+def test_the_compiled_rollout_refuses_a_controller_with_memory_but_no_kernel_form():
     class OnlyStep:
         def __init__(self):
             self.inner = BatchedElman(4, 2, 1)
@@ -235,9 +235,9 @@ def test_the_compiled_engine_refuses_a_controller_with_memory_but_no_kernel_form
 
     plant, _, genomes, state0 = single_pole_population("elman", size=8, hidden=2)
     with pytest.raises(ValueError, match="kernel_step"):
-        balance_steps_fast(plant, OnlyStep(), genomes, state0, 10, compile=True)
+        balance_steps_compiled(plant, OnlyStep(), genomes, state0, 10, compile=True)
     expected = balance_steps(plant, forces(OnlyStep(), genomes), state0, 100)
-    steps = balance_steps_fast(plant, OnlyStep(), genomes, state0, 100, compile=False)
+    steps = balance_steps_compiled(plant, OnlyStep(), genomes, state0, 100, compile=False)
     assert torch.equal(steps, expected)
 
 
@@ -295,13 +295,13 @@ def test_the_generalization_test_gives_each_start_its_own_memory(monkeypatch):
     task = CartPoleTask(poles=1, controller="elman", hidden=1, dtype="float64")
     mlp = stabilizer(n_hidden=1)
     genome = torch.cat((mlp[:5], torch.tensor([0.02], dtype=F64), mlp[5:]))
-    rollout, batches = engine.balance_steps_fast, []
+    rollout, batches = engine.balance_steps_compiled, []
 
     def spy(*args, **kwargs):
         batches.append(rollout(*args, **kwargs))
         return batches[-1]
 
-    monkeypatch.setattr(engine, "balance_steps_fast", spy)
+    monkeypatch.setattr(engine, "balance_steps_compiled", spy)
     score = generalization_score(task, genome)
     (together,) = batches
     assert score == int((together >= GRID_STEPS).sum()) and 200 <= score < 625
@@ -357,7 +357,7 @@ def test_recurrent_seeds_run_together_end_exactly_as_each_seed_alone(tmp_path, s
     assert len({r["best_fitness"] for r in runs}) > 1
 
 
-# --- the compiled engine (slow: compiles) -----------------------------------------------------
+# --- the compiled rollout (slow: compiles) ----------------------------------------------------
 
 # one step a loop iteration: the smallest kernels (the iterations' step accounting is tested
 # with two steps in tests/test_engine.py, on the same loop)
@@ -380,8 +380,8 @@ def double_pole_population(size=64):
 
 def eager_reference(plant, net, genomes, state0, max_steps):
     steps = balance_steps(plant, forces(net, genomes), state0, max_steps)
-    _, state = balance_steps_fast(plant, net, genomes, state0, max_steps, compile=False,
-                                  shrink=0.0, return_state=True)
+    _, state = balance_steps_compiled(plant, net, genomes, state0, max_steps, compile=False,
+                                      shrink=0.0, return_state=True)
     return steps, state
 
 
@@ -394,14 +394,14 @@ def test_compiled_recurrent_rollouts_equal_the_eager_ones():
     assert ref_steps[3] == 0 and ref_steps[4] == 0 and len(set(ref_steps.tolist())) > 15
     for shrink in (0.5, 0.0):
         stats = RolloutStats()
-        steps, state = balance_steps_fast(plant, net, genomes, state0, 1499, shrink=shrink,
-                                          return_state=True, stats=stats, **SMALL)
+        steps, state = balance_steps_compiled(plant, net, genomes, state0, 1499, shrink=shrink,
+                                              return_state=True, stats=stats, **SMALL)
         assert stats.compiled and bool(stats.batch_sizes) == (shrink > 0)
         assert torch.equal(steps, ref_steps)
         torch.testing.assert_close(state, ref_state, rtol=1e-10, atol=1e-12)
     rows = [10, 20, 30, 40, 50]  # padded to the 64 rows compiled above
     stats = RolloutStats()
-    steps = balance_steps_fast(plant, net, genomes[rows], state0[rows], 1499, stats=stats, **SMALL)
+    steps = balance_steps_compiled(plant, net, genomes[rows], state0[rows], 1499, stats=stats, **SMALL)
     assert stats.compiled and torch.equal(steps, ref_steps[rows])
 
 
@@ -415,8 +415,8 @@ def test_compiled_recurrent_arm_tracking_equals_the_eager_one():
     state0 = torch.cat((q_d[0], qd_d[0])).repeat(40, 1)
     args = (plant, net, genomes, q_d[:-1], qd_d[:-1], state0, 301)
     stats = RolloutStats()
-    error = tracking_error_fast(*args, torque_scale=[120.0, 40.0], stats=stats, **SMALL)
-    expected = tracking_error_fast(*args, torque_scale=[120.0, 40.0], compile=False)
+    error = tracking_error_compiled(*args, torque_scale=[120.0, 40.0], stats=stats, **SMALL)
+    expected = tracking_error_compiled(*args, torque_scale=[120.0, 40.0], compile=False)
     assert stats.compiled and error[2] == math.inf
     assert torch.isfinite(error[torch.arange(40) != 2]).all()
     torch.testing.assert_close(error, expected, rtol=1e-10, atol=0)

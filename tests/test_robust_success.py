@@ -47,8 +47,8 @@ def test_a_marginal_success_is_refused_and_a_robust_one_kept():
 
 def test_the_float32_champion_that_passed_by_rounding_luck_is_refused():
     """A real marginal success: the champion with which seed 0 of
-    recipes/double_pole_standard.toml (float32, fused rollout) passed the literature's test,
-    balancing all 100,000 actions from the start state (in float32, eager as fused). Measured,
+    recipes/double_pole_standard.toml (float32, compiled rollout) passed the literature's test,
+    balancing all 100,000 actions from the start state (in float32, eager as compiled). Measured,
     not repeated here for their cost: in float64 it balances 27,599 actions from the start
     state, and from the four robust starts of +-0.5e-6 and +-1e-6 rad it falls within 276 to
     50,049 actions (float32) and 1,090 to 51,947 (float64). Here the quickest falls: one start

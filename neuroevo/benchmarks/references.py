@@ -18,7 +18,7 @@ Beside them, the published figures for the standard Markov task. Writes ``OUT/ta
 ``OUT/table.json``, the variant recipes under ``OUT/recipes`` and the studies under
 ``OUT/<row>``; run again, it reuses the finished runs. ``--tiny`` is the smoke test's budget.
 
-The seeds run one after another, not evaluated together in one batch: the fused engine
+The seeds run one after another, not evaluated together in one batch: the compiled rollout
 compiles a kernel for each new batch size, and a batch of seeds shrinks as they solve, while
 one population of 100 keeps one size. (On the shared 2-core machine the first 100-generation
 run of the standard double pole took 183 s, its compile included; the next four 4 to 10 s.)

@@ -1,16 +1,16 @@
-"""Cart-pole rollout throughput: the compiled engine against plain eager torch and Gymnasium.
+"""Cart-pole rollout throughput: the compiled rollout against plain eager torch and Gymnasium.
 
     neuroevo bench [--quick] [--populations 100 1000 10000 100000] [--steps N] [--json out.json]
 
 For SinglePole (4-10-1 network), DoublePole (6-10-1) and `UserPole` (a 4-state plant defined
-in this file the way a user writes one, which the engine has never seen), with the paper's
-networks (`BatchedMLP(n, 10, 1, output_scale=10.0)`, weights uniform in [-10, 10], from the
-paper's start states (0, 0, 0.1, 0) and (0, 0, 2.5 deg, 0, 0, 0)), at each population P, in
-float32 and (the built-in plants) float64, in this one process and one after the other, with
-a progress bar:
+in this file the way a user writes one, which the compiled rollout has never seen), with the
+paper's networks (`BatchedMLP(n, 10, 1, output_scale=10.0)`, weights uniform in [-10, 10],
+from the paper's start states (0, 0, 0.1, 0) and (0, 0, 2.5 deg, 0, 0, 0)), at each population
+P, in float32 and (the built-in plants) float64, in this one process and one after the other,
+with a progress bar:
 
-- ``engine``: `neuroevo.rollouts.engine.balance_steps_fast` (the compiled loop, or its eager
-  fallback when NEUROEVO_COMPILE=0; the table says which);
+- ``compiled``: `neuroevo.rollouts.engine.balance_steps_compiled` (the compiled loop, or its
+  eager fallback when NEUROEVO_COMPILE=0; the table says which);
 - ``eager``: `neuroevo.rollouts.eager.balance_steps` with the network as the policy (bmm network,
   the plant's own `step`);
 - ``gymnasium`` (single pole, float32; skipped with a note when gymnasium is not installed):
@@ -18,8 +18,8 @@ a progress bar:
   paper's step), stepped with the same batched torch network; Gymnasium's cart-pole takes a
   discrete action, so the action is "push right" where the network's force is positive.
 
-The ratios: the engine over eager and over Gymnasium, over the single pole of the same P and
-dtype (the double pole and the user's plant), and over float32 (the float64 rows).
+The ratios: the compiled rollout over eager and over Gymnasium, over the single pole of the
+same P and dtype (the double pole and the user's plant), and over float32 (the float64 rows).
 ``--quick`` measures only P = 100 and 10,000 over 500 steps, without the generation, arm and
 agreement rows.
 
@@ -27,13 +27,13 @@ How throughput is measured: individual-steps/s = P x steps / seconds, one indivi
 advanced one step being one individual-step. So that every figure is real work, nobody
 fails: the plants get a track limit of 1e9 m and an angle limit of 1e6 rad (Gymnasium's
 thresholds are set alike, and its episode limit beyond the horizon), each run goes the full
-`--steps` horizon, the engine does not compact its batch (`shrink=0`), and the engine's
+`--steps` horizon, the compiled rollout does not compact its batch (`shrink=0`), and its
 counts are checked to equal the horizon for every individual. A step costs the eager and
 Gymnasium references the same whatever the horizon, so at large P they run a shorter one (at
 most ``REFERENCE_BUDGET`` = 2e7 individual-steps a run: 200 steps at P = 100,000; the row's
-``steps``) and the engine the whole ``--steps``. Each figure is the best of
+``steps``) and the compiled rollout the whole ``--steps``. Each figure is the best of
 repeated runs (at least 3, and at least 0.5 s in all), after one warm-up run that also
-compiles; the first-call (compile) time of the engine is reported apart.
+compiles; the first-call (compile) time of the compiled rollout is reported apart.
 
 How memory is measured: ``peak_mb`` is the peak of the bytes allocated during one
 rollout of min(steps, 50) steps above what was allocated before it, from the torch
@@ -44,26 +44,26 @@ counts the Python objects made meanwhile). It counts the buffers a rollout makes
 (state, weights laid out for the kernel, temporaries), not the process's resident size.
 
 The arm rows time the fitness of `recipes/arm1_mga.toml` and `arm2_mga.toml` (population
-100, 1,000 steps, from a random population): `neuroevo.rollouts.engine.tracking_error_fast` against
-the eager `tracking_error`, with the largest relative difference between the two.
+100, 1,000 steps, from a random population): `neuroevo.rollouts.engine.tracking_error_compiled`
+against the eager `tracking_error`, with the largest relative difference between the two.
 
 The agreement rows count, for 2,000 of the paper's random controllers per plant (float32,
-3,000 steps), the failure steps where the engine and `balance_steps` differ (see
+3,000 steps), the failure steps where the compiled rollout and `balance_steps` differ (see
 `neuroevo.rollouts.engine` on why some do).
 
 The generation row times one full generation of `recipes/double_pole.toml` (population
-100, the MGA step included) from a random initial population (seed 0), with the engine and
-with the eager path, after a warm-up generation on another random population (so the
-engine's compile is not in it), and reports the balance steps the population reached.
+100, the MGA step included) from a random initial population (seed 0), with the compiled
+rollout and with the eager path, after a warm-up generation on another random population (so
+its compile is not in it), and reports the balance steps the population reached.
 
 JSON (``--json``): {"machine": {... "load_average"}, "steps": N, "populations": [...],
 "compiled": bool, "wall_s",
 "rows": [{"plant", "population", "dtype", "method", "steps", "steps_per_s", "peak_mb", "seconds"}...],
-"ratios": [{"plant", "population", "dtype", "engine_over_eager", "engine_over_gymnasium",
-"engine_over_single_pole", "engine_over_float32"}...],
-"first_call_s": {plant: seconds}, "generation": {"engine_s", "eager_s", "first_call_s",
+"ratios": [{"plant", "population", "dtype", "compiled_over_eager", "compiled_over_gymnasium",
+"compiled_over_single_pole", "compiled_over_float32"}...],
+"first_call_s": {plant: seconds}, "generation": {"compiled_s", "eager_s", "first_call_s",
 "best_steps", "mean_steps", "best_steps_eager", "population"}, "arms": [{"recipe",
-"population", "steps", "engine_s", "eager_s", "first_call_s", "max_relative_difference"}...],
+"population", "steps", "compiled_s", "eager_s", "first_call_s", "max_relative_difference"}...],
 "agreement": [{"plant", "controllers", "steps", "differing_failure_steps",
 "largest_difference"}...], "notes": [...]}; with ``--gymnasium``, "gymnasium": the rows of
 `neuroevo.benchmarks.gymnasium.overhead` (the gymnasium task's stepping overhead over the raw
@@ -84,14 +84,13 @@ from tqdm import tqdm
 
 from neuroevo.controllers import BatchedMLP
 from neuroevo.recipe import RECIPES, load_recipe
-from neuroevo.rollouts.engine import RolloutStats, balance_steps_fast, compile_enabled
+from neuroevo.rollouts.engine import RolloutStats, balance_steps_compiled, compile_enabled
 from neuroevo.rollouts.eager import balance_steps
-from plants import DoublePole, SinglePole
-from plants._base import CartPole
+from plants import CartPole, DoublePole, SinglePole
 
 
 class UserPole(CartPole):
-    """A plant as a user writes one, outside `plants` and unknown to the engine: only
+    """A plant as a user writes one, outside `plants` and unknown to the compiled rollout: only
     `_derivative` and the state metadata. An inverted point mass m on a massless rod of length
     l, hinged on a cart of mass M, with viscous hinge damping b (Euler-Lagrange equations of
     the positions (x, 0) and (x + l sin th, l cos th)); the same size as `SinglePole`."""
@@ -184,26 +183,27 @@ def gymnasium_runner(network, genomes, steps):
 
 
 def measure(plant_name, size, steps, notes, dtype="float32"):
-    """Rows for one plant, population and dtype: the engine and eager torch, and (single pole,
-    float32) Gymnasium; with the engine's first call (its compile) in seconds."""
+    """Rows for one plant, population and dtype: the compiled rollout and eager torch, and
+    (single pole, float32) Gymnasium; with the compiled rollout's first call (its compile) in
+    seconds."""
     cls, angle = PLANTS[plant_name]
     plant = cls(**NO_FAIL)
     network, genomes, state0 = population(plant, size, angle=angle, dtype=DTYPES[dtype])
     memory_steps = min(steps, 50)
     # the references' cost a step does not change with the horizon (nobody fails): at large P
     # they run a shorter one, at most REFERENCE_BUDGET individual-steps a timed run
-    horizon = {"engine": steps, "eager": min(steps, max(50, REFERENCE_BUDGET // size))}
+    horizon = {"compiled": steps, "eager": min(steps, max(50, REFERENCE_BUDGET // size))}
     horizon["gymnasium"] = horizon["eager"]
 
-    def engine(n=steps):
-        counts = balance_steps_fast(plant, network, genomes, state0, n, shrink=0)
+    def compiled(n=steps):
+        counts = balance_steps_compiled(plant, network, genomes, state0, n, shrink=0)
         if not bool((counts == n).all()):
             raise RuntimeError("an individual failed: the throughput run must not fail")
 
     def eager(n=horizon["eager"]):
         balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, n)
 
-    runners = {"engine": engine, "eager": eager}
+    runners = {"compiled": compiled, "eager": eager}
     if plant_name == "SinglePole" and dtype == "float32":
         gym = gymnasium_runner(network, genomes, horizon["gymnasium"])
         gym_memory = gymnasium_runner(network, genomes, memory_steps)
@@ -212,7 +212,7 @@ def measure(plant_name, size, steps, notes, dtype="float32"):
         else:
             runners["gymnasium"] = gym
     started = time.perf_counter()
-    engine(2 * 5)  # warm-up: compiles the kernel for this size
+    compiled(2 * 5)  # warm-up: compiles the kernel for this size
     first_call = time.perf_counter() - started
     rows = []
     for method, run in runners.items():
@@ -232,15 +232,15 @@ def measure(plant_name, size, steps, notes, dtype="float32"):
 
 
 def generation():
-    """One MGA generation of recipes/double_pole.toml, engine and eager, from seed 0."""
+    """One MGA generation of recipes/double_pole.toml, compiled and eager, from seed 0."""
     from neuroevo.run import initial_population, make_optimizer, resolve
 
     setup = resolve(load_recipe(RECIPE))
     task = setup.task
 
-    def engine_fitness(genomes):
-        return balance_steps_fast(task.plant, task.network, genomes,
-                                  task.initial_state(len(genomes)), task.max_steps).double()
+    def compiled_fitness(genomes):
+        return balance_steps_compiled(task.plant, task.network, genomes,
+                                      task.initial_state(len(genomes)), task.max_steps).double()
 
     def eager_fitness(genomes):
         return balance_steps(task.plant, task.policy(genomes), task.initial_state(len(genomes)),
@@ -260,19 +260,19 @@ def generation():
         optimizer.step(closure)
         return time.perf_counter() - start, seen["fitness"]
 
-    first_call, _ = one_generation(engine_fitness, 1)  # warm-up on another population
-    engine_s, fitness = one_generation(engine_fitness, 0)
+    first_call, _ = one_generation(compiled_fitness, 1)  # warm-up on another population
+    compiled_s, fitness = one_generation(compiled_fitness, 0)
     eager_s, eager_fit = one_generation(eager_fitness, 0)
-    return {"population": setup.population.size, "engine_s": engine_s, "eager_s": eager_s,
+    return {"population": setup.population.size, "compiled_s": compiled_s, "eager_s": eager_s,
             "first_call_s": first_call, "best_steps": int(fitness.max()),
             "mean_steps": float(fitness.mean()), "best_steps_eager": int(eager_fit.max())}
 
 
 def arms():
     """The arm fitness of recipes/arm1_mga.toml and arm2_mga.toml (population 100, 1,000
-    steps) from a random population: `tracking_error_fast` against the eager
+    steps) from a random population: `tracking_error_compiled` against the eager
     `tracking_error`, each the best of repeated runs after a warm-up (compile) call."""
-    from neuroevo.rollouts.engine import tracking_error_fast
+    from neuroevo.rollouts.engine import tracking_error_compiled
     from neuroevo.run import initial_population, resolve
 
     rows = []
@@ -283,76 +283,77 @@ def arms():
         args = (task.plant, task.network, genomes, task.q_desired[:-1], task.qd_desired[:-1],
                 task.initial_state(len(genomes)), task.n_steps)
 
-        def engine():
-            return tracking_error_fast(*args, torque_scale=task.torque_scale)
+        def compiled():
+            return tracking_error_compiled(*args, torque_scale=task.torque_scale)
 
         started = time.perf_counter()
-        fast = engine()
+        compiled_error = compiled()
         first = time.perf_counter() - started
-        slow = task.error_integral(genomes)
-        finite = torch.isfinite(slow) & torch.isfinite(fast)
+        eager_error = task.error_integral(genomes)
+        finite = torch.isfinite(eager_error) & torch.isfinite(compiled_error)
         rows.append({"recipe": name, "population": len(genomes), "steps": task.n_steps,
-                     "engine_s": best_time(engine),
+                     "compiled_s": best_time(compiled),
                      "eager_s": best_time(lambda: task.error_integral(genomes)),
                      "first_call_s": first,
-                     "max_relative_difference": float(((fast - slow).abs() / slow)[finite].max())})
+                     "max_relative_difference": float(
+                         ((compiled_error - eager_error).abs() / eager_error)[finite].max())})
     return rows
 
 
 def agreement(size=2000, steps=3000):
     """Failure steps of the paper's random controllers (weights in [-10, 10], the paper's start
-    states, float32) that differ between the engine and `balance_steps`, per plant."""
+    states, float32) that differ between the compiled rollout and `balance_steps`, per plant."""
     rows = []
     for plant_name, (cls, angle) in PLANTS.items():
         plant = cls()
         network, genomes, state0 = population(plant, size, seed=1, angle=angle)
-        fast = balance_steps_fast(plant, network, genomes, state0, steps)
-        slow = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, steps)
+        compiled = balance_steps_compiled(plant, network, genomes, state0, steps)
+        eager = balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0, steps)
         rows.append({"plant": plant_name, "controllers": size, "steps": steps,
-                     "differing_failure_steps": int((fast != slow).sum()),
-                     "largest_difference": int((fast - slow).abs().max())})
+                     "differing_failure_steps": int((compiled != eager).sum()),
+                     "largest_difference": int((compiled - eager).abs().max())})
     return rows
 
 
 def table(result):
     by_key = {(r["plant"], r["population"], r["dtype"], r["method"]): r for r in result["rows"]}
-    lines = [f"{'plant':10s} {'dtype':7s} {'P':>7s} | {'engine':>8s} {'eager':>7s} {'gym':>6s} "
+    lines = [f"{'plant':10s} {'dtype':7s} {'P':>7s} | {'compiled':>8s} {'eager':>7s} {'gym':>6s} "
              f"(M steps/s) | {'x eager':>7s} {'x gym':>5s} {'x single':>8s} {'x f32':>5s} | "
-             f"{'engine':>7s} {'eager':>7s} {'gym':>7s} (peak MB)"]
+             f"{'compiled':>8s} {'eager':>7s} {'gym':>7s} (peak MB)"]
 
     def number(value, width, digits=1):
         return f"{value:{width}.{digits}f}" if value is not None else f"{'-':>{width}s}"
 
     for r in result["ratios"]:
         cells = [by_key.get((r["plant"], r["population"], r["dtype"], m))
-                 for m in ("engine", "eager", "gymnasium")]
+                 for m in ("compiled", "eager", "gymnasium")]
         rate = [number(c and c["steps_per_s"] / 1e6, w, 2) for c, w in zip(cells, (8, 7, 6))]
-        mem = [number(c and c["peak_mb"], 7, 2) for c in cells]
-        over = [number(r[k], w) for k, w in (("engine_over_eager", 7), ("engine_over_gymnasium", 5))] + \
-            [number(r[k], w, 2) for k, w in (("engine_over_single_pole", 8), ("engine_over_float32", 5))]
+        mem = [number(c and c["peak_mb"], w, 2) for c, w in zip(cells, (8, 7, 7))]
+        over = [number(r[f"compiled_over_{k}"], w) for k, w in (("eager", 7), ("gymnasium", 5))] + \
+            [number(r[f"compiled_over_{k}"], w, 2) for k, w in (("single_pole", 8), ("float32", 5))]
         lines.append(f"{r['plant']:10s} {r['dtype']:7s} {r['population']:7d} | {' '.join(rate)}"
                      f"             | {' '.join(over)} | {' '.join(mem)}")
     gen = result.get("generation")
     if gen:
         lines.append(
-            f"double_pole.toml generation (P={gen['population']}, MGA step included): engine "
-            f"{gen['engine_s'] * 1e3:.1f} ms, eager {gen['eager_s'] * 1e3:.1f} ms "
-            f"(x{gen['eager_s'] / gen['engine_s']:.1f}); "
-            f"first engine call {gen['first_call_s']:.1f} s; "
+            f"double_pole.toml generation (P={gen['population']}, MGA step included): compiled "
+            f"{gen['compiled_s'] * 1e3:.1f} ms, eager {gen['eager_s'] * 1e3:.1f} ms "
+            f"(x{gen['eager_s'] / gen['compiled_s']:.1f}); "
+            f"first compiled call {gen['first_call_s']:.1f} s; "
             f"balance steps reached: best {gen['best_steps']} (eager {gen['best_steps_eager']}), "
             f"mean {gen['mean_steps']:.1f}")
     for arm in result.get("arms") or []:
         lines.append(
-            f"{arm['recipe']} fitness (P={arm['population']}, {arm['steps']} steps): engine "
-            f"{arm['engine_s'] * 1e3:.1f} ms, eager {arm['eager_s'] * 1e3:.1f} ms "
-            f"(x{arm['eager_s'] / arm['engine_s']:.1f}); "
-            f"first engine call {arm['first_call_s']:.1f} s;"
+            f"{arm['recipe']} fitness (P={arm['population']}, {arm['steps']} steps): compiled "
+            f"{arm['compiled_s'] * 1e3:.1f} ms, eager {arm['eager_s'] * 1e3:.1f} ms "
+            f"(x{arm['eager_s'] / arm['compiled_s']:.1f}); "
+            f"first compiled call {arm['first_call_s']:.1f} s;"
             f" largest relative difference {arm['max_relative_difference']:.1e}")
     for row in result.get("agreement") or []:
         lines.append(f"{row['plant']}: {row['differing_failure_steps']} of {row['controllers']} "
                      f"random [-10, 10] controllers fail at another step than eagerly within "
                      f"{row['steps']} steps (by at most {row['largest_difference']})")
-    lines.append("engine first call (compile) s: " + ", ".join(
+    lines.append("compiled rollout's first call (compile) s: " + ", ".join(
         f"{k} {v:.1f}" for k, v in result["first_call_s"].items()))
     machine = result["machine"]
     lines.append(f"{machine['cpu_count']} CPUs, {machine['torch_threads']} torch threads, load "
@@ -370,20 +371,20 @@ def cells(populations):
 
 
 def ratios(rows):
-    """Per (plant, P, dtype): the engine over eager, over Gymnasium, over the single pole of
-    the same P and dtype, and (float64) over the same plant in float32."""
+    """Per (plant, P, dtype): the compiled rollout over eager, over Gymnasium, over the single
+    pole of the same P and dtype, and (float64) over the same plant in float32."""
     rates = {(r["plant"], r["population"], r["dtype"], r["method"]): r["steps_per_s"] for r in rows}
     result = []
     for plant, size, dtype in dict.fromkeys((r["plant"], r["population"], r["dtype"]) for r in rows):
-        engine = rates[(plant, size, dtype, "engine")]
+        compiled = rates[(plant, size, dtype, "compiled")]
         gym = rates.get((plant, size, dtype, "gymnasium"))
-        single = rates.get(("SinglePole", size, dtype, "engine"))
-        float32 = rates.get((plant, size, "float32", "engine")) if dtype != "float32" else None
+        single = rates.get(("SinglePole", size, dtype, "compiled"))
+        float32 = rates.get((plant, size, "float32", "compiled")) if dtype != "float32" else None
         result.append({"plant": plant, "population": size, "dtype": dtype,
-                       "engine_over_eager": engine / rates[(plant, size, dtype, "eager")],
-                       "engine_over_gymnasium": engine / gym if gym else None,
-                       "engine_over_single_pole": engine / single if single else None,
-                       "engine_over_float32": engine / float32 if float32 else None})
+                       "compiled_over_eager": compiled / rates[(plant, size, dtype, "eager")],
+                       "compiled_over_gymnasium": compiled / gym if gym else None,
+                       "compiled_over_single_pole": compiled / single if single else None,
+                       "compiled_over_float32": compiled / float32 if float32 else None})
     return result
 
 
@@ -392,9 +393,10 @@ def run(populations, steps, *, with_generation=True, progress=True):
     compiled = compile_enabled()
     probe = RolloutStats()
     plant = SinglePole()
-    balance_steps_fast(plant, *population(plant, 16), 1, stats=probe)
+    balance_steps_compiled(plant, *population(plant, 16), 1, stats=probe)
     if not probe.compiled:
-        notes.add("the engine ran its eager fallback (NEUROEVO_COMPILE=0 or compile failed)")
+        notes.add("the compiled rollout ran its eager fallback "
+                  "(NEUROEVO_COMPILE=0 or compile failed)")
     rows, first_call, extra = [], {}, {}
     todo = cells(populations)
     bar = tqdm(total=len(todo) + 3 * with_generation, desc="neuroevo bench", unit="row", disable=not progress)

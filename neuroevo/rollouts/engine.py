@@ -1,15 +1,15 @@
-"""The compiled rollout engine: a population's whole closed loop in one compiled loop.
+"""The compiled rollout: a population's whole closed loop in one compiled loop.
 
-- `balance_steps_fast(plant, network, genomes, state0, max_steps)` returns what
+- `balance_steps_compiled(plant, network, genomes, state0, max_steps)` returns what
   `neuroevo.rollouts.eager.balance_steps(plant, lambda s: network(genomes, s).squeeze(-1), state0,
   max_steps)` returns: the paper's cart-pole fitness, in steps.
-- `tracking_error_fast(plant, network, genomes, q_desired, qd_desired, state0, n_steps,
+- `tracking_error_compiled(plant, network, genomes, q_desired, qd_desired, state0, n_steps,
   torque_scale=...)` returns what `neuroevo.rollouts.eager.tracking_error` returns for the policy
   e -> network(genomes, e) * torque_scale: the integral of the arm fitness, eq. (20).
 
-`plant` is any plant of the plant protocol (`plants._base.ODEPlant`: `step`, and for the
-cart-poles `failed`), built in or a user's: the engine calls the plant's own `step` and
-`failed`, so the physics is stated once, in the plant's `_derivative`. `network` is a batched
+`plant` is any plant of the plant protocol (`plants.ODEPlant`: `step`, and for the
+cart-poles `failed`), built in or a user's: the compiled rollout calls the plant's own `step`
+and `failed`, so the physics is stated once, in the plant's `_derivative`. `network` is a batched
 controller: one with `kernel_weights`/`kernel_forward` (`BatchedMLP`) is called through them,
 one with memory through `kernel_weights`/`kernel_step` (`neuroevo.recurrent`: the loop carries
 its memory columns beside the state's, reset to `initial_memory` at the start, compacted and
@@ -41,10 +41,11 @@ call, not per row):
 Measured on the 2-core development machine (torch 2.13 CPU, float32, the paper's 4-10-1 network
 on `SinglePole`, nobody failing, M individual-steps/s; `neuroevo bench` prints the full table,
 the README has the latest): P = 100: 35.8, P = 10,000: 120.0. Before the whole loop body was
-allowed into one fused loop (inductor's `max_fusion_size`, `_Kernel`): 19.0 and 88.0; with the
-previous engine (5 steps a Python call, no graph pass): 6.2 and 76. A fresh process's first
-call of a cached kernel takes 1.3 to 1.7 s (dynamo traces the loop again: `kernel_layer` keeps
-that trace one op per input, not per input and unit); a cold compile 20 to 40 s.
+allowed into one loop (inductor's `max_fusion_size`, `_Kernel`): 19.0 and 88.0; with the
+previous compiled rollout (5 steps a Python call, no graph pass): 6.2 and 76. A fresh
+process's first call of a cached kernel takes 1.3 to 1.7 s (dynamo traces the loop again:
+`kernel_layer` keeps that trace one op per input, not per input and unit); a cold compile 20 to
+40 s.
 
 Agreement with the eager path: the same operations in the same order, but compiled code
 computes sin, cos and exp with other routines than eager torch, and the network's activation as
@@ -87,7 +88,10 @@ SHRINK = 0.5  # compact the cart-pole batch when at most this fraction of it is 
 COMPACT_FROM = 512  # ... if it has at least this many rows (compiled; eager: always)
 MAX_CHECK = 1600  # the longest interval between survivor counts, in steps
 ALIGN = 16  # compacted and tiny batches are padded to a multiple of this many individuals
-ROLLOUTS = ("eager", "fused")  # the tasks' `rollout` setting: neuroevo.rollouts.eager, or this engine
+ROLLOUTS = ("eager", "compiled")  # the tasks' `rollout`: neuroevo.rollouts.eager, or this module
+# an old value of `rollout` -> its name now, which a recipe is told to write instead
+RENAMED_ROLLOUTS = {"fused": "compiled"}
+
 
 def compile_enabled() -> bool:
     """False when NEUROEVO_COMPILE is "0", "false", "no" or "off", or torch has no compiler."""
@@ -103,10 +107,10 @@ def compile_log_path() -> Path:
 
 
 class RolloutStats:
-    """What one fast rollout did: `steps` simulated (for the cart-poles the loop's length:
-    until the last failure's iteration, check or `max_steps`), `calls` of the step function
-    (compiled calls, or eager steps), `batch_sizes` after each compaction, and
-    whether the compiled kernel ran (`compiled`)."""
+    """What one compiled rollout (or its eager fallback) did: `steps` simulated (for the
+    cart-poles the loop's length: until the last failure's iteration, check or `max_steps`),
+    `calls` of the step function (compiled calls, or eager steps), `batch_sizes` after each
+    compaction, and whether the compiled kernel ran (`compiled`)."""
 
     def __init__(self):
         self.steps, self.calls, self.batch_sizes, self.compiled = 0, 0, [], False
@@ -146,7 +150,7 @@ def _controller(network):
         return network.kernel_weights, network.kernel_step
     if hasattr(network, "step"):
         raise ValueError(f"{type(network).__name__} has memory (step) but no kernel_weights/"
-                         f"kernel_step, which the compiled engine needs; run it with compile=False")
+                         f"kernel_step, which the compiled rollout needs; run it with compile=False")
     if hasattr(network, "kernel_forward"):
         return network.kernel_weights, lambda weights, memory, x: (
             network.kernel_forward(weights, x), memory)
@@ -213,8 +217,8 @@ def _arm_kernel(plant, network, torque_scale, steps):
 
 class _Kernel:
     """A kernel compiled two ways. Whole populations (up to MAX_STATIC sizes) get a compile
-    for their exact size, which is fully fused and uses every thread; compacted and padded
-    batches get one compile for every size, the population dimension of their arguments
+    for their exact size, which inductor fuses whole and runs on every thread; compacted and
+    padded batches get one compile for every size, the population dimension of their arguments
     marked dynamic, which saves a recompile per size. Both run the graph pass of
     `neuroevo.rollouts.columns`. A population under SMALL runs both on one thread: below it
     the threads cost more to start and join each iteration than they save.
@@ -244,8 +248,8 @@ class _Kernel:
                    "cpp.vec_isa_ok": True,
                    # the loop runs in inductor's Python wrapper, which checks the size, stride
                    # and alignment of every loop-carried tensor each iteration: at P = 100 a
-                   # fifth of the time (13.7-15.3 M steps/s with the checks, 18.0 without). The
-                   # engine makes those tensors itself, and dynamo's guards check its inputs
+                   # fifth of the time (13.7-15.3 M steps/s with the checks, 18.0 without).
+                   # This module makes those tensors itself, and dynamo's guards check its inputs
                    "size_asserts": False, "alignment_asserts": False, "scalar_asserts": False,
                    # inductor fuses at most max_fusion_size (64) nodes into one loop; a loop
                    # body of several unrolled steps has hundreds, which then ran as several
@@ -290,7 +294,7 @@ class _Kernel:
 def float64_simdlen(dtype, capability=None):
     """256 (AVX2) for a float64 kernel where torch runs AVX-512 code, else None (inductor's
     default). Inductor vectorizes every loop at float32's lane count, so with AVX-512 each
-    float64 value of the fused loop body is a pair of 512-bit registers; the body then spends
+    float64 value of the loop body is a pair of 512-bit registers; the body then spends
     most of its instructions spilling them around the calls of sin, cos and exp (13,151 of the
     18,646 zmm instructions of SinglePole's kernel touch the stack, against 2,460 of 10,780
     in float32). With AVX2's pairs of 256-bit registers, up to P = 10,000, the double pole's
@@ -389,7 +393,7 @@ def _padded(size, *tensors):
 
 # --- cart-poles -------------------------------------------------------------------------------
 
-class _FusedBatch:
+class _CompiledBatch:
     """The current cart-pole batch in the kernel's layout (the state's columns and the
     controller's memory columns, the controller's `kernel_weights`), advanced by the compiled
     kernel, one call per advance."""
@@ -439,7 +443,7 @@ class _EagerBatch:
         return self.state
 
 
-def balance_steps_fast(
+def balance_steps_compiled(
     plant, network, genomes: Tensor, state0: Tensor, max_steps: int, *,
     check_every: int = 50, steps_per_call: int | None = None, shrink: float | None = None,
     compile: bool | None = None, return_state: bool = False, stats: RolloutStats | None = None,
@@ -447,7 +451,7 @@ def balance_steps_fast(
     """Steps each individual of a batched controller's population survives on a cart-pole,
     LongTensor (P,): `neuroevo.rollouts.eager.balance_steps(plant, ControllerPolicy(network,
     genomes, lambda y: y.squeeze(-1)), state0, max_steps)` (for a `BatchedMLP`, the policy
-    s -> network(genomes, s).squeeze(-1)), computed with the fused compiled step (see the module
+    s -> network(genomes, s).squeeze(-1)), computed with the compiled step (see the module
     docstring).
 
     Args:
@@ -489,7 +493,7 @@ def balance_steps_fast(
             alive = ~plant.failed(s)
             alive[size:] = False
             check = -(-check_every // steps_per_call) * steps_per_call
-            batch = _FusedBatch(kernel, step_fn, steps_per_call, network, g, s)
+            batch = _CompiledBatch(kernel, step_fn, steps_per_call, network, g, s)
             return _run(batch, alive, max_steps, check, compiled_shrink, return_state, stats)
 
         result = _run_compiled(key, run, stats)
@@ -554,7 +558,7 @@ def _store(counts, states, index, count, batch, return_state):
 
 # --- arms -------------------------------------------------------------------------------------
 
-def tracking_error_fast(
+def tracking_error_compiled(
     plant, network, genomes: Tensor, q_desired: Tensor, qd_desired: Tensor, state0: Tensor,
     n_steps: int, *, torque_scale: float | Sequence[float] = 1.0,
     steps_per_call: int | None = None, compile: bool | None = None,
@@ -564,7 +568,7 @@ def tracking_error_fast(
     population on an arm, (P,): `neuroevo.rollouts.eager.tracking_error(plant, policy, q_desired,
     qd_desired, state0, n_steps)` with the policy e -> network(genomes, e) * torque_scale (its
     `ControllerPolicy` for a controller with memory; one torque per joint;
-    squeezed to (P,) for one joint), computed with the fused compiled step. +inf for an
+    squeezed to (P,) for one joint), computed with the compiled step. +inf for an
     individual whose trajectory goes non-finite.
 
     Args:
@@ -574,7 +578,7 @@ def tracking_error_fast(
         genomes: (P, network.n_weights), float32 or float64; state0: (P, 2 J), alike.
         q_desired, qd_desired: the path (n_steps, J) at t_k = k plant.dt.
         torque_scale: N m per unit of network output, one number or one per joint.
-        steps_per_call, compile, stats: as in `balance_steps_fast`.
+        steps_per_call, compile, stats: as in `balance_steps_compiled`.
     """
     n_joints = plant.n_state // 2
     _check_population(network, genomes, state0, 2 * n_joints, n_joints, plant.n_state)
@@ -590,7 +594,7 @@ def tracking_error_fast(
         key, kernel = _kernel("arm", plant, network, steps_per_call, genomes, size, scale)
     if kernel is not None:
         def run():
-            return _fused_tracking(kernel, steps_per_call, network, genomes, state0,
+            return _compiled_tracking(kernel, steps_per_call, network, genomes, state0,
                                    q_desired, qd_desired, n_steps, stats)[:size]
 
         result = _run_compiled(key, run, stats)
@@ -606,7 +610,7 @@ def tracking_error_fast(
                           qd_desired, state0, n_steps)
 
 
-def _fused_tracking(kernel, steps, network, genomes, state0, q_desired, qd_desired, n_steps,
+def _compiled_tracking(kernel, steps, network, genomes, state0, q_desired, qd_desired, n_steps,
                     stats):
     n_joints = state0.shape[1] // 2
     expected = (n_steps, n_joints)

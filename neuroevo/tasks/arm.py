@@ -6,17 +6,18 @@ from dataclasses import dataclass
 import torch
 
 from neuroevo.rollouts import engine
-from neuroevo.rollouts.engine import ROLLOUTS
+from neuroevo.rollouts.engine import RENAMED_ROLLOUTS, ROLLOUTS
 from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.analysis.plots import panels
 from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
 from neuroevo.rollouts.eager import ControllerPolicy, quintic_path, tracking_error
+from neuroevo.tasks.protocol import Task
 from plants import OneLinkArm, TwoLinkArm
 from plants._base import INTEGRATORS
 
 
 @dataclass
-class ArmTask:
+class ArmTask(Task):
     """Make ``links`` joints follow the quintic path of eq. (19) for t in [0, duration].
 
     The network is the paper's "nonlinear PD-type controller": it sees the errors and their
@@ -58,9 +59,9 @@ class ArmTask:
     black_box: bool = setting(False)
     encoder_resolution: float = setting(0.0, 0, 1, unit="rad")  # 0 reads exact angles and rates
     model_mass_factor: float = setting(1.0, 0, 1000, lo_open=True)  # nominal model's link masses / the true plant's
-    # "fused" (neuroevo.rollouts.engine, compiled; eager where compiling is off or fails) or
+    # "compiled" (neuroevo.rollouts.engine; eager where compiling is off or fails) or
     # "eager" (neuroevo.rollouts.eager, the reference)
-    rollout: str = setting("fused", choices=ROLLOUTS)
+    rollout: str = setting("compiled", choices=ROLLOUTS, renamed=RENAMED_ROLLOUTS)
 
     genome = "real"
 
@@ -114,8 +115,8 @@ class ArmTask:
     def fitness(self, population):
         if self.needs_reference_rollout(population):  # gradients, or a constrained case: below
             return (1 / self.training_error_integral(population)).to(torch.float64)
-        if self.rollout == "fused":  # neuroevo.rollouts.engine: faster, equal to round-off (see there)
-            error = engine.tracking_error_fast(
+        if self.rollout == "compiled":  # neuroevo.rollouts.engine: faster, equal to round-off (see there)
+            error = engine.tracking_error_compiled(
                 self.plant, self.network, population.detach(), self.q_desired[:-1],
                 self.qd_desired[:-1], self.initial_state(len(population)), self.n_steps,
                 torque_scale=self.torque_scale)
@@ -130,7 +131,7 @@ class ArmTask:
     def needs_reference_rollout(self, population):
         """Whether ``fitness`` must come from this file's plain-torch rollout: when autograd
         is to flow through it (``population.requires_grad``, as ``BackpropOptimizer`` asks) or
-        when a constrained-case setting is on; a faster engine may serve every other call."""
+        when a constrained-case setting is on; the compiled rollout may serve every other call."""
         return self.constrained or (torch.is_grad_enabled() and population.requires_grad)
 
     def training_error_integral(self, population):

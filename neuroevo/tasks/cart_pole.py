@@ -7,9 +7,10 @@ from dataclasses import dataclass
 import torch
 
 from neuroevo.rollouts import engine
-from neuroevo.rollouts.engine import ROLLOUTS
+from neuroevo.rollouts.engine import RENAMED_ROLLOUTS, ROLLOUTS
 from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.tasks.generalization import N_STATES, generalization_score
+from neuroevo.tasks.protocol import Task
 from neuroevo.analysis.plots import panels
 from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
 from neuroevo.rollouts.eager import ControllerPolicy, balance_steps, simulate
@@ -18,7 +19,7 @@ from plants._base import INTEGRATORS
 
 
 @dataclass
-class CartPoleTask:
+class CartPoleTask(Task):
     """Balance ``poles`` poles on a cart with the paper's neurocontroller.
 
     The network sees the plant's state (4 inputs for one pole, 6 for two) plus a bias, has
@@ -69,9 +70,9 @@ class CartPoleTask:
     integrator: str = setting("euler", choices=tuple(INTEGRATORS))
     dtype: str = setting("float32", choices=DTYPES)
     figure_steps: int = setting(1000, 1, MAX_STEPS)  # length of the plotted trajectory of the best controller
-    # "fused" (neuroevo.rollouts.engine, compiled; eager where compiling is off or fails) or
+    # "compiled" (neuroevo.rollouts.engine; eager where compiling is off or fails) or
     # "eager" (neuroevo.rollouts.eager, the reference)
-    rollout: str = setting("fused", choices=ROLLOUTS)
+    rollout: str = setting("compiled", choices=ROLLOUTS, renamed=RENAMED_ROLLOUTS)
     cart_friction: float = setting(0.0, 0, 1000, unit="N")  # the double pole's mu_c
     pole_friction: float = setting(0.0, 0, 1000, unit="N m s")  # the double pole's mu_p
     substeps: int = setting(1, 1, 1000)  # integration steps of dt per network action (double pole)
@@ -88,6 +89,7 @@ class CartPoleTask:
     robust_perturbation: float = setting(1e-6, 0, 1e-3, lo_open=True, unit="rad")
 
     genome = "real"
+    has_success_test = True
 
     def __post_init__(self):
         check_settings(self)
@@ -158,9 +160,9 @@ class CartPoleTask:
 
     def balance(self, population, state0, n_steps):
         """Steps each controller balances from its start state, at most ``n_steps``."""
-        if self.rollout == "fused":  # neuroevo.rollouts.engine: faster, equal to round-off (see there)
-            return engine.balance_steps_fast(self.plant, self.network, self.full_weights(population),
-                                             state0, n_steps)
+        if self.rollout == "compiled":  # neuroevo.rollouts.engine: faster, equal to round-off (see there)
+            return engine.balance_steps_compiled(self.plant, self.network, self.full_weights(population),
+                                                 state0, n_steps)
         return balance_steps(self.plant, self.policy(population), state0, n_steps)
 
     def memory_estimate(self, batch, gradient=False):

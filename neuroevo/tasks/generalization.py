@@ -42,12 +42,12 @@ def generalization_states(n_state=6, dtype=torch.float64):
 def generalization_passes(task, genome):
     """(625,) bool, in the order of `generalization_states`: whether a cart-pole task's
     controller (one genome, as the task's population rows) balances ``GRID_STEPS`` steps from
-    each state, under the task's plant and network: the 625 rollouts as one batch of the fused
-    engine (`neuroevo.rollouts.engine`; eager where compiling is off), since a good
+    each state, under the task's plant and network: the 625 rollouts as one batch of the compiled
+    rollout (`neuroevo.rollouts.engine`; eager where compiling is off), since a good
     controller's 625,000 steps take tens of seconds eagerly."""
     states = generalization_states(task.plant.n_state, dtype=task.torch_dtype)
     weights = task.full_weights(genome.unsqueeze(0)).expand(len(states), -1)
-    return engine.balance_steps_fast(task.plant, task.network, weights, states, GRID_STEPS) >= GRID_STEPS
+    return engine.balance_steps_compiled(task.plant, task.network, weights, states, GRID_STEPS) >= GRID_STEPS
 
 
 def generalization_score(task, genome):

@@ -60,6 +60,7 @@ from neuroevo.modules import population_forward
 from neuroevo.recipe import MAX_HIDDEN, MAX_STEPS, RecipeError, SettingError, check_settings, setting
 from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.rollouts.eager import bound_controller
+from neuroevo.tasks.protocol import StatefulTask
 
 POLICIES = (*CONTROLLERS, "module")  # "mlp", "elman", "fully_recurrent", "module"
 TRANSFORMS = ("shift", "ranks")
@@ -319,7 +320,7 @@ def fitness_closure(env, policy, population, **settings):
 
 
 @dataclass
-class GymnasiumTask:
+class GymnasiumTask(StatefulTask):
     """Evolve a policy for the Gymnasium env ``env_id`` (see the module docstring).
 
     ``policy = "mlp"``: the paper's network (`neuroevo.BatchedMLP`, ``hidden`` bipolar-sigmoid
@@ -345,6 +346,7 @@ class GymnasiumTask:
     test_seed: int = setting(1000, 0, 2**63 - 1)
 
     genome = "real"
+    has_success_test = True
     dtype, torch_dtype = "float32", torch.float32  # the policies run in float32
 
     def __post_init__(self):

@@ -7,12 +7,13 @@ import torch
 from neuroevo.recipe import SettingError, check_settings, setting
 from neuroevo.genomes import BinaryEncoding, BinaryField
 from neuroevo.analysis.plots import panels
+from neuroevo.tasks.protocol import Task
 from plants import ARXSystem
 from plants.arx import PARAMETER_NAMES
 
 
 @dataclass
-class SystemIdentificationTask:
+class SystemIdentificationTask(Task):
     """Identify (p1, p2, z1, z2, b0, d) by maximizing the windowed fitness of eq. (6).
 
     Each of the pole pair, the zero pair (in [-1, 1]) and the gain b0 (in [0, 2]) takes

@@ -1,0 +1,1 @@
+"""Tasks defined outside neuroevo, as a user's package would: recipes name them by import path."""
