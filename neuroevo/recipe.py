@@ -187,7 +187,9 @@ def _suggest(key, known):
 
 
 def build_settings(cls, table, section):
-    """An instance of the settings dataclass ``cls`` from a recipe table, every key checked."""
+    """An instance of the settings dataclass ``cls`` from a recipe table, every key checked.
+    A ``SettingError``, or a ``ValueError`` of a lower layer whose message starts with a field's
+    name (a controller's check of its sizes), becomes one ``RecipeError`` naming the key."""
     fields = [f.name for f in dataclasses.fields(cls)]
     for key in table:
         if key not in fields:
@@ -196,6 +198,12 @@ def build_settings(cls, table, section):
     try:
         return cls(**table)
     except SettingError as error:
+        raise RecipeError(f"{section}.{error}") from None
+    except RecipeError:
+        raise
+    except ValueError as error:
+        if str(error).partition(" ")[0] not in fields:
+            raise
         raise RecipeError(f"{section}.{error}") from None
 
 

@@ -40,7 +40,6 @@ from torch import Tensor, nn
 
 from neuroevo.controllers import BatchedMLP, check_inputs, check_sizes, halved_layer, \
     kernel_layer, kernel_matrix, tanh_layer
-from neuroevo.recipe import SettingError
 
 
 class _Recurrent:
@@ -228,12 +227,13 @@ CONTROLLERS = {"mlp": BatchedMLP, "elman": BatchedElman, "fully_recurrent": Batc
 
 
 def build_controller(name, n_inputs, hidden, n_outputs, **options):
-    """A task's controller: ``CONTROLLERS[name](n_inputs, hidden, n_outputs, **options)``, with
-    the recipe key ``hidden`` named when it is too small for the controller (`SettingError`):
-    the MLP takes 0 (no hidden layer), Elman at least 1, the fully recurrent network at least
-    ``n_outputs`` (its outputs are units)."""
+    """A task's controller: ``CONTROLLERS[name](n_inputs, hidden, n_outputs, **options)``. A
+    ``hidden`` too small for the controller is a ``ValueError`` whose message starts with
+    ``hidden`` (``neuroevo.recipe.build_settings`` turns it into one line naming the recipe key
+    ``task.hidden``; controllers stay below the recipe layer): the MLP takes 0 (no hidden layer), Elman at least 1, the fully recurrent
+    network at least ``n_outputs`` (its outputs are units)."""
     least = {"mlp": 0, "elman": 1, "fully_recurrent": n_outputs}[name]
     if hidden < least:
-        raise SettingError("hidden", f"must be at least {least} with controller = {name!r} "
-                           f"(its recurrent units), got {hidden}")
+        raise ValueError(f"hidden must be at least {least} with controller = {name!r} "
+                         f"(its recurrent units), got {hidden}")
     return CONTROLLERS[name](n_inputs, hidden, n_outputs, **options)

@@ -38,10 +38,10 @@ from tqdm import tqdm
 
 from neuroevo import checkpoint as checkpoints
 from neuroevo import distributed, interrupts
-from neuroevo.analysis.plots import fitness_curve, pixels
 from neuroevo.files import save, size_text
 from neuroevo.genomes import binary_population, check_bounds, population_diversity, real_population
 from neuroevo.optim import OPTIMIZERS
+from neuroevo.plots import fitness_curve, pixels
 from neuroevo.recipe import (PopulationSettings, RecipeError, RunSettings, build_settings,
                              check_optimizer_table, dump_recipe, load_recipe, named_code,
                              optimizer_parameters, parse_override)
@@ -501,7 +501,7 @@ class Run:
         return self.best["fitness"] == 0
 
     def draw_figures(self, writer):
-        import matplotlib.image  # here, as in neuroevo.analysis.plots
+        import matplotlib.image  # here, as in neuroevo.plots
 
         genome = self.best["genome"]
         figures = {"fitness": fitness_curve(self.history), **self.setup.task.figures(genome, self.history)}

@@ -2,6 +2,7 @@
 building blocks."""
 import math
 import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,13 +42,15 @@ def test_notebook_budget_reads_the_environment_variable():
         notebook_budget({"NEUROEVO_NOTEBOOK_BUDGET": "tiny"})
 
 
-def test_full_budget_uses_the_repositorys_runs_and_small_a_new_temporary_folder(tmp_path, monkeypatch):
+def test_full_budget_uses_the_given_runs_folder_and_small_a_new_temporary_folder(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the small budget's folders: here
-    assert runs_folder("full") == analysis.REPO / "runs" and (analysis.REPO / "recipes").is_dir()
+    assert runs_folder("full") == Path("runs")  # the working directory's, not the package's
+    assert runs_folder("full", "../runs") == Path("../runs")  # the notebooks', from notebooks/
     first, second = runs_folder("small"), runs_folder("small")
     assert first != second and first.parent == second.parent == tmp_path
     assert first.is_dir() and not any(first.iterdir())
     assert str(display_path(runs_folder("full") / "x")) == "runs/x" and display_path(first) == first
+    assert str(display_path(runs_folder("full", "../runs") / "x", "..")) == "runs/x"
 
 
 def test_a_study_runs_once_and_is_then_read_from_its_folder(tmp_path, monkeypatch):

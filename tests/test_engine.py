@@ -19,7 +19,7 @@ import torch
 from neuroevo import cli
 from neuroevo.recipe import RECIPES
 from neuroevo.rollouts import engine
-from neuroevo.benchmarks import rollouts
+from neuroevo.benchmarks import rollouts, timing
 from neuroevo.controllers import BatchedMLP, inlined_exp
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_compiled, tracking_error_compiled
 from neuroevo.rollouts.eager import balance_steps, quintic_path, tracking_error
@@ -328,8 +328,8 @@ def test_bad_arguments_raise():
 @pytest.mark.slow  # imports gymnasium and times every rollout kind
 def test_benchmark_runs_on_a_tiny_budget_and_writes_its_keys(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(engine.COMPILE_ENV, "0")  # the benchmark's mechanics, not the compiler
-    monkeypatch.setattr(rollouts, "MIN_REPS", 1)
-    monkeypatch.setattr(rollouts, "MIN_TOTAL_S", 0.0)
+    monkeypatch.setattr(timing, "MIN_REPS", 1)
+    monkeypatch.setattr(timing, "MIN_TOTAL_S", 0.0)
     # the profiler's memory records cost 0.5 s a row: tested on its own below
     monkeypatch.setattr(rollouts, "torch_peak_bytes", lambda run: (run(), 2**20)[1])
     monkeypatch.setattr(rollouts, "REFERENCE_BUDGET", 16 * 50)  # the references: 50 of 60 steps

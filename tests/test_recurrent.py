@@ -267,16 +267,17 @@ def test_bad_controller_settings_name_their_key():
     with pytest.raises(SettingError, match=choices) as error:
         CartPoleTask(controller="lstm")
     assert error.value.key == "controller"
+    # the controller's own check: a ValueError starting with the setting, which the recipe
+    # layer turns into one line naming the key
     for kind in NETWORKS:
-        too_small = f"hidden must be at least 1 with controller = '{kind}'"
-        with pytest.raises(SettingError, match=too_small) as error:
+        with pytest.raises(ValueError, match=f"^hidden must be at least 1 with controller = '{kind}'"):
             CartPoleTask(controller=kind, hidden=0)
-        assert error.value.key == "hidden"
-    with pytest.raises(SettingError, match="hidden must be at least 2") as error:
+    with pytest.raises(ValueError, match="^hidden must be at least 2"):
         ArmTask(links=2, torque_scale=[100.0, 50.0], controller="fully_recurrent", hidden=1)
-    assert error.value.key == "hidden"
     with pytest.raises(RecipeError, match="^task.hidden must be at least 1"):
         cli_resolve("double_pole_nonmarkov_recurrent_mga.toml", "task.hidden=0")
+    with pytest.raises(RecipeError, match="^task.hidden must be at least 2"):
+        cli_resolve("arm2_mga.toml", "task.controller='fully_recurrent'", "task.hidden=1")
 
 
 def cli_resolve(recipe, *overrides):

@@ -1,2 +1,3 @@
-"""Apart from the core: figures (`neuroevo.analysis.plots`) and the notebooks' study helpers
-(`neuroevo.analysis.studies`)."""
+"""Apart from the core: the notebooks' study helpers (`neuroevo.analysis.studies`). The core
+(run, study, the tasks and what they build on) never imports this package; the figures a run
+and its tasks draw are `neuroevo.plots`."""

@@ -22,9 +22,6 @@ from neuroevo.tasks.generalization import GRID_FRACTIONS, generalization_passes,
 
 BUDGET_ENV = "NEUROEVO_NOTEBOOK_BUDGET"
 BUDGETS = ("full", "small")
-# The checkout the notebooks live in, whose runs/ holds the README's studies (the notebooks find
-# it here, wherever they run); the recipes they run are neuroevo.recipe.RECIPES.
-REPO = Path(__file__).resolve().parents[2]
 
 
 def notebook_budget(environ=None):
@@ -37,19 +34,22 @@ def notebook_budget(environ=None):
     return value
 
 
-def runs_folder(budget):
-    """Where a notebook's runs go: at full budget the repository's ``runs/``, the folders of
-    the README's studies (reused where they are finished); at small budget a new temporary
-    folder, so that the tests never touch ``runs/``."""
+def runs_folder(budget, folder="runs"):
+    """Where a notebook's runs go: at full budget ``folder``, by default ``runs/`` in the working
+    directory (the notebooks, which run from notebooks/, pass the checkout's ``../runs``: the
+    folders of the README's studies, reused where they are finished); at small budget a new
+    temporary folder, so that the tests never touch ``runs/``."""
     if budget == "full":
-        return REPO / "runs"
+        return Path(folder)
     return Path(tempfile.mkdtemp(prefix="neuroevo-notebook-"))
 
 
-def display_path(path):
-    """``path`` relative to the repository where it lies inside it (as the notebooks print it)."""
-    path = Path(path)
-    return path.relative_to(REPO) if path.is_relative_to(REPO) else path
+def display_path(path, root="."):
+    """``path`` relative to ``root`` (by default the working directory) where it lies inside it,
+    else ``path`` itself: the notebooks pass their checkout, ``..``, and print ``runs/...``."""
+    path, root = Path(path), Path(os.path.abspath(root))
+    absolute = Path(os.path.abspath(path))
+    return absolute.relative_to(root) if absolute.is_relative_to(root) else path
 
 
 def load_runs(folder, seeds):

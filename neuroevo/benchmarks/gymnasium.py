@@ -11,7 +11,7 @@ one step is one copy-step, and only the copies a vector env really steps count (
 env steps every copy; the task steps a sync vector env's live copies only). Overhead = raw
 rate / task rate - 1: what the policy's forward pass, the action mapping and the episode
 bookkeeping add to the env's own stepping. Each figure is the best of repeated runs
-(`neuroevo.benchmarks.rollouts.best_time`).
+(`neuroevo.benchmarks.timing.best_time`).
 """
 import argparse
 import json
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from neuroevo.benchmarks.rollouts import best_time
+from neuroevo.benchmarks.timing import best_time
 from neuroevo.tasks.gymnasium import GymnasiumTask, episode_returns
 
 ENVS = ("CartPole-v1", "Acrobot-v1", "Pendulum-v1", "LunarLander-v3")

@@ -82,6 +82,7 @@ import torch
 
 from tqdm import tqdm
 
+from neuroevo.benchmarks.timing import best_time
 from neuroevo.controllers import BatchedMLP
 from neuroevo.recipe import RECIPES, load_recipe
 from neuroevo.rollouts.engine import RolloutStats, balance_steps_compiled, compile_enabled
@@ -128,18 +129,7 @@ def population(plant, size, *, seed=0, dtype=torch.float32, angle=0.1):
     return network, genomes, state0
 
 
-MIN_REPS, MIN_TOTAL_S = 3, 0.5  # each figure: the best of at least 3 runs and 0.5 s
 REFERENCE_BUDGET = 20_000_000  # individual-steps in one timed eager or Gymnasium run, at most
-
-
-def best_time(run):
-    """The shortest of repeated calls of `run` (at least MIN_REPS, MIN_TOTAL_S s in all)."""
-    times, begun = [], time.perf_counter()
-    while len(times) < MIN_REPS or time.perf_counter() - begun < MIN_TOTAL_S:
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def torch_peak_bytes(run):

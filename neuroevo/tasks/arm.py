@@ -8,7 +8,7 @@ import torch
 from neuroevo.rollouts import engine
 from neuroevo.rollouts.engine import RENAMED_ROLLOUTS, ROLLOUTS
 from neuroevo.recurrent import CONTROLLERS, build_controller
-from neuroevo.analysis.plots import panels
+from neuroevo.plots import panels
 from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
 from neuroevo.rollouts.eager import ControllerPolicy, quintic_path, tracking_error
 from neuroevo.tasks.protocol import Task

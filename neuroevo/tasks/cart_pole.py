@@ -11,7 +11,7 @@ from neuroevo.rollouts.engine import RENAMED_ROLLOUTS, ROLLOUTS
 from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.tasks.generalization import N_STATES, generalization_score
 from neuroevo.tasks.protocol import Task
-from neuroevo.analysis.plots import panels
+from neuroevo.plots import panels
 from neuroevo.recipe import DTYPES, MAX_HIDDEN, MAX_STEPS, SettingError, check_settings, setting
 from neuroevo.rollouts.eager import ControllerPolicy, balance_steps, simulate
 from plants import DoublePole, SinglePole

@@ -55,8 +55,8 @@ from gymnasium import spaces
 from gymnasium.vector import SyncVectorEnv
 from torch import nn
 
-from neuroevo.analysis.plots import panels
 from neuroevo.modules import population_forward
+from neuroevo.plots import panels
 from neuroevo.recipe import MAX_HIDDEN, MAX_STEPS, RecipeError, SettingError, check_settings, setting
 from neuroevo.recurrent import CONTROLLERS, build_controller
 from neuroevo.rollouts.eager import bound_controller

@@ -6,7 +6,7 @@ import torch
 
 from neuroevo.recipe import SettingError, check_settings, setting
 from neuroevo.genomes import BinaryEncoding, BinaryField
-from neuroevo.analysis.plots import panels
+from neuroevo.plots import panels
 from neuroevo.tasks.protocol import Task
 from plants import ARXSystem
 from plants.arx import PARAMETER_NAMES
