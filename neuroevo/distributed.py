@@ -7,7 +7,9 @@ One run: every rank builds the same population, optimizer and generator from the
 evaluates its contiguous slice of the population (``shard_bounds``); one ``all_gather`` of
 ``ceil(P / N) + 2`` float64 values a rank (the slice's fitness, padded, a ``fingerprint`` of
 the population and an error flag) gives every rank the whole ``(P,)`` fitness, so every rank
-takes the identical step and only fitness values cross the network (the fingerprints check
+takes the identical step and only fitness values cross the network. A `StatefulTask`'s rank
+sends its rows' records instead (``record_width`` values a row: a Gymnasium run's mean returns
+and observation sums), and every rank concludes the generation from all of them (the fingerprints check
 that the steps were identical: a rank whose population differs stops the job). The genetic
 operators never see which rank computed which value, and a row's rollout does not depend on
 the other rows of its batch, so the run ends exactly as the same seed in one process
@@ -95,30 +97,31 @@ def fingerprint(population):
     return float(int((data * weights).sum()) % 2**52)
 
 
-def sharded_fitness(fitness, population, what="evaluating"):
+def sharded_fitness(fitness, population, what="evaluating", width=None):
     """Under torchrun: the ``(P,)`` float64 fitness of ``population``, each rank computing
-    ``fitness`` of its slice (``shard_bounds``); one ``all_gather``. ``RankFailure`` on every
-    rank if any rank's ``fitness`` raised (then one more collective carries the messages), or
-    if the ranks' populations differ (their steps were not identical)."""
+    ``fitness`` of its slice (``shard_bounds``); one ``all_gather``. With ``width``, ``fitness``
+    gives ``(rows, width)`` values a slice (a `StatefulTask`'s records), and so does the result.
+    ``RankFailure`` on every rank if any rank's ``fitness`` raised (then one more collective
+    carries the messages), or if the ranks' populations differ (their steps were not identical)."""
     if torch.is_grad_enabled() and population.requires_grad:
         raise RecipeError("this optimizer needs the gradient of the fitness, which does not "
                           "cross the processes' all_gather: run it in one process, or a study "
                           "of its seeds (--seeds) under torchrun")
     rank, ranks = world()
     lo, hi = shard_bounds(len(population), ranks, rank)
-    chunk = -(-len(population) // ranks)
-    mine = torch.zeros(chunk + 2, dtype=torch.float64, device=population.device)
+    chunk, row = -(-len(population) // ranks), width or 1
+    mine = torch.zeros(chunk * row + 2, dtype=torch.float64, device=population.device)
     mine[-2] = fingerprint(population)
     error = None
     try:
         if hi > lo:
-            mine[:hi - lo] = fitness(population[lo:hi]).detach()
+            mine[:(hi - lo) * row] = fitness(population[lo:hi]).detach().reshape(-1)
     except Exception as raised:  # any failure: the other ranks must hear of it, not hang
         error = raised
         mine[-1] = 1.0
     gathered = [torch.empty_like(mine) for _ in range(ranks)]
     dist.all_gather(gathered, mine)
-    table = torch.stack(gathered)  # a row a rank: its slice's fitness, fingerprint, error flag
+    table = torch.stack(gathered)  # a row a rank: its slice's values, fingerprint, error flag
     if bool(table[:, -1].any()):
         errors = [None] * ranks
         dist.all_gather_object(errors, _describe(error))
@@ -127,7 +130,8 @@ def sharded_fitness(fitness, population, what="evaluating"):
         raise RankFailure(f"the ranks' populations differ {what} (fingerprints "
                           f"{table[:, -2].tolist()}): every rank must take the identical step, "
                           "with the same torch build and OMP_NUM_THREADS")
-    return table[:, :-2].flatten()[:len(population)]
+    values = table[:, :-2].reshape(ranks * chunk, row)[:len(population)]
+    return values.flatten() if width is None else values
 
 
 def agreed(work, what="working"):

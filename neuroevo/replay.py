@@ -5,9 +5,11 @@ recipe, and the observation statistics the policy was evaluated with (``policy_s
 default the replay plays the run's test episodes (``task.test_episodes`` reset with
 ``task.test_seed``), so its mean return is the ``test_return`` of the run's summary.json.
 """
+import gc
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +83,13 @@ def replay(run_dir, episodes=None, seed=None, frames=False, video=False, trust_c
     """Play the best policy of ``run_dir``: ``episodes`` episodes reset with ``seed`` (the run's
     test episodes by default). Returns the returns and their mean; with ``frames``, also a strip
     of frames of the first episode, played alone from ``seed``, saved in the run's figures/;
-    with ``video``, that episode as figures/replay.mp4. ``trust_code``: see `load_best`."""
+    with ``video``, that episode as figures/replay.mp4. ``trust_code``: see `load_best`.
+
+    Frames of a MuJoCo env are drawn off-screen with EGL unless ``MUJOCO_GL`` says otherwise
+    (MuJoCo's default, GLFW, needs a display); an env that cannot render on this machine is
+    one ``RecipeError`` line, which names the renderer tried."""
+    if (frames or video) and not os.environ.get("MUJOCO_GL"):  # read as mujoco is imported: by building the task
+        os.environ["MUJOCO_GL"] = "egl"
     task, best = load_best(run_dir, trust_code)
     iio = video_module() if video else None  # a missing extra is refused before any work
     episodes = episodes or task.test_episodes
@@ -104,11 +112,23 @@ def rendered_episode(task, best, seed):
     the frame before each step, rendered when the policy observes it."""
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # off-screen frames: pygame needs no display
     vec = make_vector_env(task.env_id, 1, task.kwargs, task.max_episode_steps, render_mode="rgb_array")
-    images = []
-    episode_returns(vec, task.network, best["genome"].unsqueeze(0), 1, seed,
-                    task.max_episode_steps, task.normalizer_of(best["policy_state"]),
-                    lambda _: images.append(np.asarray(vec.render()[0])))
-    vec.close()
+    images, failure, hook = [], None, sys.unraisablehook
+    try:
+        episode_returns(vec, task.network, best["genome"].unsqueeze(0), 1, seed,
+                        task.max_episode_steps, task.normalizer_of(best["policy_state"]),
+                        lambda _observations, _live: images.append(np.asarray(vec.render()[0])))
+    except Exception as error:  # noqa: BLE001 - the env's renderer, any failure of it
+        renderer = f" (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r})" if "mujoco" in str(vec.spec.entry_point) else ""
+        failure = f"{task.env_id} cannot render frames on this machine{renderer}: {type(error).__name__}: {error}"
+        # a renderer left half-built fails again in __del__ as the error is dropped: one line is enough
+        sys.unraisablehook = lambda _unraisable: None
+    try:
+        vec.close()
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    if failure:
+        raise RecipeError(failure)
     return images
 
 

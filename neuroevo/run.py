@@ -88,13 +88,6 @@ class Run:
     def __init__(self, setup, folder, seed, checkpoint=None, shard=True):
         self.setup, self.folder, self.seed = setup, Path(folder), seed
         self.shard = shard and distributed.world()[1] > 1
-        if self.shard and isinstance(setup.task, StatefulTask):
-            # its fitness is relative to the whole population (the returns' transform), its
-            # observation statistics follow every row, and a native vector env draws all its
-            # copies' start states from one seed: a slice a process would run another experiment
-            raise RecipeError(f"task.name = {setup.recipe['task']['name']!r} keeps a state of its own over the "
-                              "whole population, which does not split over processes: under torchrun run a "
-                              "study of its seeds (--seeds), or run it in one process")
         self.writes = _writes(shard)
         self.lock = self.writer = self.bar = None
         self.generator = torch.Generator().manual_seed(seed)
@@ -196,9 +189,12 @@ class Run:
     def evaluate(self, fitness=None):
         """The population's fitness: the task's, or ``fitness`` computed for it elsewhere (a
         batch of several runs, or another process); counted either way."""
-        if fitness is None and self.shard:
-            fitness = distributed.sharded_fitness(self.setup.task.fitness, self.population,
-                                                  f"in generation {len(self.history)}")
+        task, what = self.setup.task, f"in generation {len(self.history)}"
+        if fitness is None and self.shard and isinstance(task, StatefulTask):
+            fitness = task.conclude(distributed.sharded_fitness(task.records, self.population, what,
+                                                                task.record_width))
+        elif fitness is None and self.shard:
+            fitness = distributed.sharded_fitness(task.fitness, self.population, what)
         elif fitness is None:
             fitness = self.setup.task.fitness(self.population)
         self.evaluations += len(fitness)

@@ -1,4 +1,5 @@
-"""torchrun with 2 gloo processes on localhost: a sharded run (of a recurrent controller), a
+"""torchrun with 2 gloo processes on localhost: a sharded run (of a recurrent controller, and of a
+Gymnasium policy with its observation statistics), a
 sharded resume after one rank failed (ASAGA on system identification), and a seed study spread
 over the ranks (the MLP on the single pole), each ending exactly as in one process; and, in this
 process, the slices, the population fingerprint and the refusals. Each launch starts three
@@ -160,18 +161,19 @@ def test_a_seed_study_spread_over_two_processes_ends_as_in_one(torchrun, one_pro
     assert done.stdout.count("study folder:") == 1
 
 
-def test_a_stateful_task_is_refused_a_population_split_over_processes_before_its_folder_is_made(monkeypatch, tmp_path):
-    """The Gymnasium task's fitness is relative to the whole population (``fitness_transform``),
-    its observation statistics follow every row and a native vector env (CartPole-v1's) seeds
-    all its copies at once: a slice a rank would run another experiment, so a sharded run of it
-    is refused; a study of its seeds is not sharded."""
-    from neuroevo.recipe import RECIPES
-    from neuroevo.run import Run
-
-    monkeypatch.setattr(distributed, "world", lambda: (0, 2))
-    out = tmp_path / "run"
-    with pytest.raises(RecipeError, match="does not split over processes: under torchrun run a study"):
-        Run.start(RECIPES / "gym_cartpole_mga.toml", out, 0, ["run.generations=1"])
-    assert not out.exists()
-    run = Run.start(RECIPES / "gym_cartpole_mga.toml", out, 0, ["run.generations=1"], shard=False)
-    run.stop()
+def test_a_gymnasium_run_split_over_two_processes_ends_exactly_as_one(torchrun, tmp_path, same_end):
+    """7 policies (rows 0-3 on rank 0, 4-6 on rank 1) of 2 episodes each, observations
+    standardized: the fitness transform of the whole population's returns and the statistics
+    pooled from every row's moments are the one-process run's, to the bit."""
+    args = [str(RECIPES / "gym_pendulum_mga.toml"), "--quiet", *sum((["--set", s] for s in (
+        "task.max_episode_steps=40", "task.episodes=2", "task.test_episodes=2", "population.size=7",
+        "run.checkpoint_every=1", "run.stop_on_success=false",
+        "run.generations=3", "run.figures=false")), [])]
+    assert cli.main(["run", *args, "--out", str(tmp_path / "one")]) == 0
+    done = torchrun("-m", "neuroevo", "run", *args, "--out", tmp_path / "two")
+    assert done.returncode == 0, done.stderr
+    same_end(tmp_path / "two", tmp_path / "one")
+    ends = [torch.load(tmp_path / f / "checkpoint.pt", weights_only=True)["task"]["normalizer"]
+            for f in ("one", "two")]
+    assert ends[0]["count"] == ends[1]["count"] == 3 * 7 * 2 * 40  # 3 generations of 14 copies
+    assert torch.equal(ends[0]["mean"], ends[1]["mean"]) and torch.equal(ends[0]["var"], ends[1]["var"])

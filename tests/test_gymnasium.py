@@ -19,8 +19,8 @@ from neuroevo.docs_tools import results
 from neuroevo.recipe import RecipeError
 from neuroevo.replay import replay
 from neuroevo.run import Run
-from neuroevo.tasks.gymnasium import (ActionMap, GymnasiumTask, ObservationNormalizer, fitness_closure,
-                                      generation_seed, returns_to_fitness)
+from neuroevo.tasks.gymnasium import (ActionMap, GymnasiumTask, ObservationMoments, ObservationNormalizer,
+                                      fitness_closure, generation_seed, pooled_moments, returns_to_fitness)
 
 RECIPE = """
 [task]
@@ -141,15 +141,24 @@ def test_fitness_transforms_are_non_negative_and_keep_the_order():
 
 
 def test_normalizer_matches_the_statistics_of_everything_seen():
+    """Generations of 3 individuals x 2 episodes, the copies live for different steps: their
+    moments pooled into the statistics give those of every observation seen, even far from
+    zero, where a sum of squares about zero would lose the variance to cancellation."""
     rng = np.random.default_rng(0)
-    batches = [rng.normal(3.0, 2.0, (n, 3)) for n in (5, 1, 17)]
-    normalizer = ObservationNormalizer(3)
-    assert np.array_equal(normalizer(batches[0]), batches[0])  # nothing seen: the identity
-    for batch in batches:
-        normalizer.update(batch)
-    everything = np.concatenate(batches)
-    np.testing.assert_allclose(normalizer.mean, everything.mean(0), rtol=1e-12)
-    np.testing.assert_allclose(normalizer.var, everything.var(0), rtol=1e-12)
+    normalizer, seen = ObservationNormalizer(3), []
+    assert np.array_equal(normalizer(np.ones((2, 3))), np.ones((2, 3)))  # nothing seen: the identity
+    for steps in (5, 1, 17):
+        moments = ObservationMoments(6, 3)
+        for step in range(steps):
+            observations, live = rng.normal(1e6, 2.0, (6, 3)), np.arange(6) <= step
+            moments(observations, live)
+            seen.append(observations[live])
+        count, mean, m2 = pooled_moments(*np.split(moments.per_individual(2), [1, 4], 1))
+        normalizer.update(int(count[0]), mean, m2)
+    everything = np.concatenate(seen)
+    assert normalizer.count == len(everything)
+    np.testing.assert_allclose(normalizer.mean, everything.mean(0), rtol=1e-15)
+    np.testing.assert_allclose(normalizer.var, everything.var(0), rtol=1e-9)
     twin = ObservationNormalizer(3)
     twin.load_state_dict(normalizer.state_dict())
     assert np.array_equal(twin(everything), normalizer(everything))

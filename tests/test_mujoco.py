@@ -1,9 +1,10 @@
 """Gymnasium's MuJoCo locomotion envs through the gymnasium task (neuroevo/tasks/gymnasium.py):
 the linear policy's outputs M x against a hand computation and the clipped actions the env is
 handed, a torch module policy on Swimmer-v5, the recipes' settings and budgets, every mujoco_*
-recipe run for 2 short generations, and the ARS recipes' populations of 2N antithetic policies
-around the mean."""
+recipe run for 2 short generations, the ARS recipes' populations of 2N antithetic policies
+around the mean, and a replay's frames drawn off-screen."""
 import math
+import os
 import sys
 import types
 from pathlib import Path
@@ -168,3 +169,23 @@ def test_every_mujoco_recipe_runs_two_short_generations(path, tmp_path):
     if path.stem in ARS:
         assert not torch.equal(optimizer.mean, torch.zeros_like(optimizer.mean))  # it stepped
         antithetic()
+
+
+def test_a_mujoco_replay_renders_off_screen_or_says_in_one_line_why_it_cannot(tmp_path):
+    """In fresh processes, since MuJoCo picks its OpenGL backend as it is imported: by default
+    the frames are drawn with EGL, which needs no display; a backend the machine lacks is one
+    line naming it, exit status 2."""
+    import subprocess
+
+    Run.start(RECIPE_DIR / "mujoco_swimmer_ars.toml", tmp_path / "run", 0,
+              ["run.generations=1", "task.max_episode_steps=10", "task.test_episodes=1"]).run(progress=False)
+    replay = [sys.executable, "-m", "neuroevo", "replay", str(tmp_path / "run"), "--render-frames"]
+    default = {key: value for key, value in os.environ.items() if key != "MUJOCO_GL"}
+    drawn = subprocess.run(replay, capture_output=True, text=True, env=default, timeout=300)
+    assert drawn.returncode == 0, drawn.stderr
+    assert (tmp_path / "run" / "figures" / "replay_frames.png").stat().st_size > 1000
+    refused = subprocess.run(replay, capture_output=True, text=True, env={**default, "MUJOCO_GL": "osmesa"},
+                             timeout=300)
+    assert refused.returncode == 2
+    assert refused.stderr.strip().splitlines()[-1].startswith("neuroevo: error: ")
+    assert "osmesa" in refused.stderr.strip().splitlines()[-1]

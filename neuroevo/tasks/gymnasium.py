@@ -37,11 +37,21 @@ envs and their autoreset modes (https://farama.org/Vector-Autoreset-Mode), and o
   plays these episodes by default (``neuroevo.replay``). They are not counted as training
   episodes.
 - **Observation normalization** (``normalize_observations``): observations are standardized by
-  running mean and variance over every observation the live copies have seen (Chan et al.'s
-  parallel update) and clipped to +-5 standard deviations. The statistics are frozen for a
-  generation and updated after it, so every individual of a generation sees the same
-  transform; they are in the task state (the checkpoint), and the ones a best policy was
-  evaluated with are saved with it in ``best.pt`` (``policy_state``).
+  running mean and variance over every observation the live copies have seen (as ARS's V2)
+  and clipped to +-5 standard deviations. The statistics are frozen for a generation and
+  updated after it, so every individual of a generation sees the same transform. Each copy's
+  observations are summed on their own (count, mean and sum of squared deviations, Welford's
+  update), and pooled into the running statistics after the generation (Chan, Golub and
+  LeVeque's parallel update).
+  They are in the task state (the checkpoint), and the ones a best policy was evaluated with
+  are saved with it in ``best.pt`` (``policy_state``).
+- **Across processes.** Under torchrun a run's population is split over the processes: each
+  evaluates its rows (`records`: a row's mean return and its observations' moments), and every
+  process combines the whole population's rows (`conclude`: the fitness transform, the
+  statistics' update), so a run with a sync vector env ends exactly as in one process. A
+  native vector env's copies draw their start states together, so there a process's copies
+  meet other start states than the same rows in one process: such a run is a function of the
+  seed and the number of processes.
 """
 import importlib
 import math
@@ -159,15 +169,15 @@ class ObservationNormalizer:
     def __init__(self, size):
         self.count, self.mean, self.var = 0, np.zeros(size), np.ones(size)
 
-    def update(self, batch):
-        batch = np.asarray(batch, np.float64).reshape(-1, len(self.mean))
-        if not len(batch):
+    def update(self, count, mean, m2):
+        """Take in ``count`` more observations, given by their mean and their sum of squared
+        deviations from it ``m2`` (Chan, Golub and LeVeque's update of two sets)."""
+        if not count:
             return
-        n, mean, var = len(batch), batch.mean(0), batch.var(0)
-        total = self.count + n
+        merged = self.count + count
         delta = mean - self.mean
-        m2 = self.var * self.count + var * n + delta ** 2 * self.count * n / total
-        self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, total
+        m2 = self.var * self.count + m2 + delta ** 2 * self.count * count / merged
+        self.mean, self.var, self.count = self.mean + delta * count / merged, m2 / merged, merged
 
     def __call__(self, observations):
         if self.count == 0:
@@ -203,6 +213,43 @@ class ObservationNormalizer:
         self.mean, self.var = mean.numpy().copy(), var.numpy().copy()
 
 
+def pooled_moments(counts, means, m2s, axis=0):
+    """The count, mean and sum of squared deviations ``m2`` of sets of observations together,
+    from each set's (``counts`` broadcast against ``means``; sets along ``axis``): the mean of
+    the means weighted by the counts, and the sets' ``m2`` plus their means' squared deviations
+    from it, which is free of the cancellation of a sum of squares about zero."""
+    count = counts.sum(axis)
+    mean = (counts * means).sum(axis) / np.maximum(count, 1)
+    m2 = m2s.sum(axis) + (counts * (means - np.expand_dims(mean, axis)) ** 2).sum(axis)
+    return count, mean, m2
+
+
+class ObservationMoments:
+    """What each copy of a vector env observes while it plays, as its count, mean and sum of
+    squared deviations ``m2`` (Welford's update, float64): `episode_returns` hands it every
+    step's observations (its ``observe``). ``per_individual`` pools each individual's episodes,
+    so an individual's moments depend on its own episodes alone."""
+
+    def __init__(self, copies, size):
+        self.count = np.zeros((copies, 1))
+        self.mean, self.m2 = np.zeros((copies, size)), np.zeros((copies, size))
+
+    def __call__(self, observations, live):
+        x = observations[live].astype(np.float64)
+        count = self.count[live] + 1
+        delta = x - self.mean[live]
+        mean = self.mean[live] + delta / count
+        self.m2[live] += delta * (x - mean)
+        self.mean[live], self.count[live] = mean, count
+
+    def per_individual(self, episodes):
+        """``(P, 1 + 2 n)``: each individual's count, mean and ``m2`` over its episodes."""
+        copies, size = self.mean.shape
+        count, mean, m2 = pooled_moments(*(values.reshape(copies // episodes, episodes, -1)
+                                           for values in (self.count, self.mean, self.m2)), axis=1)
+        return np.concatenate((count, mean, m2), 1)
+
+
 def step_live(vec, actions, live):
     """One step of the copies still playing. A ``SyncVectorEnv``'s finished copies are skipped
     (its sub-envs stepped one by one, as it does itself); other vector envs step every copy."""
@@ -221,7 +268,8 @@ def step_live(vec, actions, live):
 def episode_returns(vec, policy, population, episodes, seed, max_steps, normalizer=None, observe=None):
     """``(P, episodes)`` float64 returns of one episode per copy of ``vec`` (P x episodes copies),
     reset with ``seed``, at most ``max_steps`` steps. ``normalizer`` maps observations before
-    the policy sees them; ``observe`` is handed the raw observations of the live copies."""
+    the policy sees them; ``observe(observations, live)`` is handed every step's raw
+    ``(copies, n)`` observations and the mask of the copies still playing."""
     size = len(population)
     if vec.num_envs != size * episodes:
         raise ValueError(f"the vector env has {vec.num_envs} copies, {size} x {episodes} needed")
@@ -234,7 +282,7 @@ def episode_returns(vec, policy, population, episodes, seed, max_steps, normaliz
         for _ in range(max_steps):
             flat = observations.reshape(vec.num_envs, -1)
             if observe is not None:
-                observe(flat[live])
+                observe(flat, live)
             inputs = torch.as_tensor(normalizer(flat.astype(np.float64)) if normalizer else flat, dtype=torch.float32)
             outputs, memory = forward(inputs.view(size, episodes, -1), memory)
             actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy())
@@ -454,16 +502,36 @@ class GymnasiumTask(StatefulTask):
         copies = batch * self.episodes + self.test_episodes
         return copies * COPY_BYTES[native] + 8 * 4 * batch * self.n_genes
 
-    def fitness(self, population):
-        frozen = None if self.normalizer is None else self.normalizer.copy()
-        seen = []
+    @property
+    def record_width(self):
+        """A row's record: its mean return, then with normalization its observations' count,
+        mean and sum of squared deviations (`ObservationMoments`)."""
+        return 1 + (1 + 2 * self.n_observations if self.normalizer is not None else 0)
+
+    def records(self, population):
+        """The generation's episodes of ``population``: a row's record depends on its policy,
+        the generation and the frozen statistics alone (the reset seeds of a sync vector env
+        do not depend on the row; see the module docstring for a native one)."""
+        moments = None if self.normalizer is None else ObservationMoments(len(population) * self.episodes,
+                                                                            self.n_observations)
         returns = self.play(population, self.episodes, generation_seed(self.seed, self.evaluations),
-                            frozen, seen.append if frozen is not None else None)
-        for batch in seen:  # after the generation: every individual saw the same statistics
-            self.normalizer.update(batch)
+                            self.normalizer, moments)
+        columns = [returns.mean(1, keepdims=True)]
+        if moments is not None:
+            columns.append(moments.per_individual(self.episodes))
+        return torch.from_numpy(np.concatenate(columns, 1))
+
+    def conclude(self, records):
+        """The fitness transform of the mean returns; the statistics take in the generation's
+        observations after it, so every individual of it saw the same ones."""
+        records = records.numpy()
+        self.evaluated_with = None if self.normalizer is None else self.normalizer.copy()
+        if self.normalizer is not None:
+            count, mean, m2 = pooled_moments(*np.split(records[:, 1:], [1, 1 + self.n_observations], 1))
+            self.normalizer.update(int(count[0]), mean, m2)
         self.evaluations += 1
-        self.episodes_played += returns.size
-        self.evaluated_with, self.last_returns = frozen, returns.mean(1)
+        self.episodes_played += len(records) * self.episodes
+        self.last_returns = records[:, 0]
         return returns_to_fitness(self.last_returns, self.fitness_transform)
 
     def normalizer_of(self, policy_state):

@@ -83,7 +83,32 @@ class StatefulTask(Task):
     and restores. Its fitness may be a per-generation transform of a raw score, so the run
     ranks its best string by ``merit``, and saves the ``policy_state`` the best string was
     evaluated with beside it in best.pt. Its seeds run one after another in a study: one
-    task's state cannot serve several runs in one batch."""
+    task's state cannot serve several runs in one batch.
+
+    Its fitness comes in two parts, so that a run under torchrun can split the population's
+    rows over processes (`neuroevo.distributed`): ``records`` evaluates rows, each row's record
+    a function of its own string and the task's state alone, and ``conclude`` turns the whole
+    population's records into the fitness and updates the task's state with them (every
+    process calls it on the same records)."""
+
+    @property
+    @abc.abstractmethod
+    def record_width(self):
+        """The number of values in a row of ``records``."""
+
+    @abc.abstractmethod
+    def records(self, population):
+        """``(P, record_width)`` float64 records of the rows of ``population``; leaves the
+        task's state as it was."""
+
+    @abc.abstractmethod
+    def conclude(self, records):
+        """The generation's ``(P,)`` fitness from the records of the whole population, in row
+        order; the task's state takes in the generation (called once a generation)."""
+
+    def fitness(self, population):
+        """``conclude(records(population))``: a whole population's generation in one process."""
+        return self.conclude(self.records(population))
 
     @abc.abstractmethod
     def start(self, seed, state=None):
