@@ -107,7 +107,7 @@ class Run:
             self.best, self.success_generation = checkpoint["best"], checkpoint["success_generation"]
             self.wall_time = float(checkpoint["wall_time"])
         try:  # the task's own state (neuroevo.tasks.protocol): empty but for a StatefulTask
-            setup.task.start(seed, None if checkpoint is None else checkpoint.get("task", {}))
+            setup.task.start(seed, None if checkpoint is None else checkpoint.get("task", {}), self.shard)
         except ValueError as error:
             raise checkpoints.CheckpointError(f"{self.checkpoint_path}: {error}; {checkpoints.FIX}") from None
 

@@ -163,10 +163,12 @@ def test_a_seed_study_spread_over_two_processes_ends_as_in_one(torchrun, one_pro
 
 def test_a_gymnasium_run_split_over_two_processes_ends_exactly_as_one(torchrun, tmp_path, same_end):
     """7 policies (rows 0-3 on rank 0, 4-6 on rank 1) of 2 episodes each, observations
-    standardized: the fitness transform of the whole population's returns and the statistics
-    pooled from every row's moments are the one-process run's, to the bit."""
+    standardized, the fittest's 3 test episodes shared (2 on rank 0, 1 on rank 1): the fitness
+    transform of the whole population's returns, the statistics pooled from every row's
+    moments and each generation's test return (in the history) are the one-process run's, to
+    the bit."""
     args = [str(RECIPES / "gym_pendulum_mga.toml"), "--quiet", *sum((["--set", s] for s in (
-        "task.max_episode_steps=40", "task.episodes=2", "task.test_episodes=2", "population.size=7",
+        "task.max_episode_steps=40", "task.episodes=2", "task.test_episodes=3", "population.size=7",
         "run.checkpoint_every=1", "run.stop_on_success=false",
         "run.generations=3", "run.figures=false")), [])]
     assert cli.main(["run", *args, "--out", str(tmp_path / "one")]) == 0

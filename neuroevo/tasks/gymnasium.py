@@ -48,7 +48,8 @@ envs and their autoreset modes (https://farama.org/Vector-Autoreset-Mode), and o
 - **Across processes.** Under torchrun a run's population is split over the processes: each
   evaluates its rows (`records`: a row's mean return and its observations' moments), and every
   process combines the whole population's rows (`conclude`: the fitness transform, the
-  statistics' update), so a run with a sync vector env ends exactly as in one process. A
+  statistics' update); the processes share the fittest's test episodes too
+  (`champion_return`), so a run with a sync vector env ends exactly as in one process. A
   native vector env's copies draw their start states together, so there a process's copies
   meet other start states than the same rows in one process: such a run is a function of the
   seed and the number of processes.
@@ -66,6 +67,7 @@ from gymnasium import spaces
 from gymnasium.vector import SyncVectorEnv
 from torch import nn
 
+from neuroevo import distributed
 from neuroevo.controllers import BatchedLinear
 from neuroevo.modules import ModuleController
 from neuroevo.plots import panels
@@ -440,9 +442,11 @@ class GymnasiumTask(StatefulTask):
         return ModuleController(network, self.n_observations, self.n_outputs)
 
     # The run's hooks (neuroevo/run.py): its seed, the checkpointed state, the best's policy state.
-    def start(self, seed, state=None):
-        """Begin the run of ``seed``, or continue it from a checkpoint's ``state``."""
+    def start(self, seed, state=None, split=False):
+        """Begin the run of ``seed``, or continue it from a checkpoint's ``state``; ``split``:
+        the processes of a run under torchrun share the fittest's test episodes too."""
         self.seed, self.evaluations, self.episodes_played, self.episodes_to_success = seed, 0, 0, -1
+        self.split = split
         self.normalizer = ObservationNormalizer(self.n_observations) if self.normalize_observations else None
         self.evaluated_with, self.last_returns, self._champion = self.normalizer, None, (None, None)
         if state is not None:
@@ -478,9 +482,22 @@ class GymnasiumTask(StatefulTask):
 
     def champion_return(self, genome):
         """Mean test return of the generation's fittest ``genome``, with the statistics it was
-        evaluated with; played once a generation."""
-        if self._champion[0] != self.evaluations:
-            self._champion = (self.evaluations, float(self.test_return(genome, self.policy_state()).mean()))
+        evaluated with; played once a generation. In a split run each process plays its share
+        of the test episodes (episode ``e`` reset with ``test_seed + e`` wherever it is played,
+        in a sync vector env), and every process gets all of their returns, in episode order."""
+        if self._champion[0] == self.evaluations:
+            return self._champion[1]
+        if not self.split:
+            returns = self.test_return(genome, self.policy_state())
+        else:
+            rank, ranks = distributed.world()
+            lo, hi = distributed.shard_bounds(self.test_episodes, ranks, rank)
+
+            def mine():
+                return self.test_return(genome, self.policy_state(), hi - lo, self.test_seed + lo) \
+                    if hi > lo else np.zeros(0)
+            returns = np.concatenate(distributed.gather_results(mine, "playing the test episodes"))
+        self._champion = (self.evaluations, float(returns.mean()))
         return self._champion[1]
 
     def vector_env(self, copies):

@@ -66,9 +66,12 @@ class Task(abc.ABC):
         float64 rows of genes an individual; a task whose rollouts hold more says so."""
         return 8 * 4 * batch * self.n_genes
 
-    def start(self, seed, state=None):
+    def start(self, seed, state=None, split=False):
         """Begin the run of ``seed`` (``state``: the checkpoint's ``state_dict()`` on a
-        resume). A task without a state of its own takes only an empty one."""
+        resume). ``split``: the run's population is split over the processes of torchrun
+        (`neuroevo.distributed`), each calling the task's methods in the same order, so the
+        task may split work of its own over them with that module's collectives. A task
+        without a state of its own takes only an empty state."""
         if state:
             raise ValueError("this task keeps no state of its own, and the checkpoint holds one")
 
@@ -111,9 +114,10 @@ class StatefulTask(Task):
         return self.conclude(self.records(population))
 
     @abc.abstractmethod
-    def start(self, seed, state=None):
+    def start(self, seed, state=None, split=False):
         """Begin the run of ``seed``, or continue it from a checkpoint's ``state``;
-        ``ValueError`` naming what is wrong with a state that is not this task's."""
+        ``ValueError`` naming what is wrong with a state that is not this task's. ``split``:
+        as `Task.start`."""
 
     @abc.abstractmethod
     def state_dict(self):
