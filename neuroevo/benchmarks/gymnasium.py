@@ -33,8 +33,11 @@ def task_rollout(task, genomes, counts):
 
     def run():
         stepped = []
-        episode_returns(vec, task.network, genomes, 1, 0, task.max_episode_steps,
-                        observe=lambda live: stepped.append(vec.num_envs if native else len(live)))
+
+        def observe(_observations, live):
+            stepped.append(vec.num_envs if native else int(live.sum()))
+
+        episode_returns(vec, task.network, genomes, 1, 0, task.max_episode_steps, observe=observe)
         counts.append((len(stepped), sum(stepped)))
 
     return run
