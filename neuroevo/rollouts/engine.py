@@ -38,9 +38,11 @@ call, not per row):
   compacted batches run one compile for any size. Inductor's on-disk cache keeps the compiled
   code for later processes.
 
-`neuroevo bench` measures the rates on the machine at hand. A fresh process's first call of a
-kernel traces the loop again even when inductor's cache holds its code (`kernel_layer` keeps
-that trace one op per input, not per input and unit); a cold compile takes tens of seconds.
+`neuroevo bench` measures the rates on the machine at hand. A whole population's one-thread
+kernel is built ahead of time into a package that later processes load with no trace
+(`neuroevo.rollouts.packaged`); a torch.compile kernel's first call in a process traces the loop
+again even when inductor's cache holds its code (`kernel_layer` keeps that trace one op per
+input, not per input and unit); a cold compile takes tens of seconds either way.
 
 Agreement with the eager path: the same operations in the same order, but compiled code
 computes sin, cos and exp with other routines than eager torch, and the network's activation as
@@ -60,6 +62,7 @@ line of warning names the log file that holds the compiler's whole output
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 import tempfile
@@ -181,6 +184,9 @@ def _arm_kernel(plant, network, torque_scale, steps):
     controller, dt, n_joints = network.kernel_forward, plant.dt, len(torque_scale)
 
     def kernel(columns, total, weights, q_path, qd_path, n_steps):
+        # made outside the loop: torch.export cannot lift a tensor created inside its body
+        scale = torch.tensor(torque_scale, dtype=total.dtype, device=total.device)
+
         def cond(i, columns, total):
             return i * steps < n_steps
 
@@ -191,7 +197,7 @@ def _arm_kernel(plant, network, torque_scale, steps):
                 q, qd = (path.index_select(0, row.view(1)) for path in (q_path, qd_path))
                 errors = torch.cat((q - state[..., :n_joints], qd - state[..., n_joints:]), -1)
                 y, next_memory = controller(weights, memory, errors)
-                torques = y * torch.tensor(torque_scale, dtype=state.dtype, device=state.device)
+                torques = y * scale
                 nxt = plant.step(state, torques.squeeze(-1) if n_joints == 1 else torques)
                 active = row < n_steps
                 total = torch.where(active, total + errors.square().sum(-1) * dt, total)
@@ -224,14 +230,10 @@ class _Kernel:
     SMALL = 1024
     PAD_TO = 128
 
-    def __init__(self, fn, size, dtype, name):
-        # imported here: the pass imports inductor, about 1 s that a process which never
-        # compiles (NEUROEVO_COMPILE=0, an eager recipe, the command line's refusals) is spared
-        from neuroevo.rollouts.columns import SplitColumns
-
+    def __init__(self, fn, size, dtype, name, identity):
         # while_loop graphs are left out of inductor's on-disk graph cache unless marked; the
         # cache key hashes the loop's subgraphs, so a changed plant or controller is a new key
-        options = {"post_grad_custom_pre_pass": SplitColumns(), "unsafe_marked_cacheable_functions":
+        options = {"unsafe_marked_cacheable_functions":
                    {"torch.ops.higher_order.while_loop": torch.__version__},
                    # inductor tests every SIMD set the CPU reports by building and loading a
                    # probe library, seconds in every process. Trust the CPU's flags; a
@@ -254,24 +256,60 @@ class _Kernel:
         simdlen = float64_simdlen(dtype)
         if simdlen is not None:
             options["cpp.simdlen"] = simdlen
-        self.static = torch.compile(_fresh(fn), fullgraph=True, dynamic=False, options=options)
-        self._dynamic = torch.compile(_fresh(fn), fullgraph=True, dynamic=None, options=options)
-        self.sizes, self.name, self._dynamic_ready = set(), name, False
+        self.fn, self.options, self.identity, self.small = fn, options, identity, size < self.SMALL
+        self.sizes, self.name, self._dynamic_ready = {}, name, False
+
+    # made on first use: torch.compile's set-up imports dynamo, seconds that a process whose
+    # kernels all come from packages is spared
+    @functools.cached_property
+    def static(self):
+        return torch.compile(_fresh(self.fn), fullgraph=True, dynamic=False, options=self.compile_options())
+
+    @functools.cached_property
+    def _dynamic(self):
+        return torch.compile(_fresh(self.fn), fullgraph=True, dynamic=None, options=self.compile_options())
+
+    def compile_options(self):
+        """The options with the graph pass of `neuroevo.rollouts.columns`, imported here: it
+        imports inductor's compiler, seconds that a process which never compiles is spared."""
+        from neuroevo.rollouts.columns import SplitColumns
+
+        return {**self.options, "post_grad_custom_pre_pass": SplitColumns()}
 
     def for_batch(self, size: int):
-        """(compiled function, rows) for a population of `size`: the static compile for
-        `rows` >= `size` rows, the population padded to them. A size already compiled, or a
-        compiled size at most PAD_TO times as large (so the champion's one-row test reuses the
-        population's kernel), else a new static compile (at least ALIGN rows: no size-1
-        specialization), or the dynamic one once MAX_STATIC sizes are taken."""
+        """(compiled function, rows) for a population of `size`: the whole-population kernel
+        for `rows` >= `size` rows (`_whole`), the population padded to them. A size already
+        compiled, or a compiled size at most PAD_TO times as large (so the champion's one-row
+        test reuses the population's kernel), else a new one (at least ALIGN rows: no size-1
+        specialization), or the dynamic compile once MAX_STATIC sizes are taken."""
         fits = [n for n in self.sizes if size <= n <= max(self.PAD_TO * size, ALIGN)]
         if fits:
-            return self.static, min(fits)
-        if len(self.sizes) < self.MAX_STATIC:
+            rows = min(fits)
+        elif len(self.sizes) < self.MAX_STATIC:
             rows = max(size, ALIGN)
-            self.sizes.add(rows)
-            return _announced(self.static, f"{self.name}, {rows} rows"), rows
-        return self.dynamic, max(size, ALIGN)
+            self.sizes[rows] = self._whole(f"{self.name}, {rows} rows")
+        else:
+            return self.dynamic, max(size, ALIGN)
+        return self.sizes[rows], rows
+
+    def _whole(self, what):
+        """The kernel of one population size: on one thread (below SMALL rows), its
+        ahead-of-time package (`neuroevo.rollouts.packaged`), which a later process loads at
+        once; else, or where the kernel cannot be named by its code and settings, the static
+        torch.compile. Which one is settled by the first call's arguments."""
+        from neuroevo.rollouts.packaged import PackagedKernel, package_name
+
+        chosen = None
+
+        def call(*args):
+            nonlocal chosen
+            if chosen is None:
+                name = package_name(*self.identity, args, self.options) if self.small else None
+                chosen = PackagedKernel(self.fn, name, what, self.compile_options) if name else \
+                    _announced(self.static, what)
+            return chosen(*args)
+
+        return call
 
     def dynamic(self, columns, *args):
         """The dynamic compile; the batch is the first dimension of the state's columns and
@@ -357,7 +395,7 @@ def _kernel(kind, plant, network, steps, tensor, size, extra=()):
         make = _cart_pole_kernel(plant, network, steps) if kind == "cart_pole" else \
             _arm_kernel(plant, network, extra, steps)
         name = f"{type(plant).__name__} with {type(network).__name__}, {str(tensor.dtype).removeprefix('torch.')}"
-        _KERNELS[key] = _Kernel(make, size, tensor.dtype, name)
+        _KERNELS[key] = _Kernel(make, size, tensor.dtype, name, (kind, plant, network, (steps, tuple(extra))))
     return key, _KERNELS[key]
 
 

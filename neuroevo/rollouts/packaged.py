@@ -1,0 +1,151 @@
+"""Compiled rollouts kept as ahead-of-time packages, so that a later process starts them at once.
+
+torch.compile's on-disk cache keeps a kernel's compiled code, but every new process traces the
+loop again before it finds that code: seconds before the first step. A `PackagedKernel` instead
+exports the kernel once (``torch.export``), builds it with AOTInductor
+(``torch._inductor.aoti_compile_and_package``, the same inductor options and graph pass as the
+torch.compile path) into a ``.pt2`` file, and any later process loads that file
+(``aoti_load_package``) in milliseconds, with no trace. The loop runs in the package's C++
+wrapper.
+
+A package's file name is a digest (`package_name`) of everything its code depends on: the
+kernel's kind and settings (the plant's and the controller's class and attributes, the steps
+unrolled, the extra settings), the shapes and dtypes of its arguments, the compile options,
+torch's version, and the source files of the plant's and the controller's classes and their
+bases and of the rollout modules. A change there gives a new name, so a stale package is never
+loaded. The digest does not see code outside those files that a plant calls: after changing
+such code, delete `package_folder()`. Packages live in inductor's cache folder
+(``TORCHINDUCTOR_CACHE_DIR``), beside torch.compile's cache.
+"""
+import getpass
+import hashlib
+import importlib.util
+import inspect
+import os
+import re
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+import torch.utils._pytree as pytree
+
+from neuroevo.progress import LOGGER
+
+PLAIN = (bool, int, float, str, type(None))
+SOURCES = ("neuroevo.rollouts.engine", "neuroevo.rollouts.columns", __name__)
+
+
+def package_folder():
+    """Where the packages are kept: neuroevo-packages in inductor's cache folder,
+    ``TORCHINDUCTOR_CACHE_DIR`` or else torchinductor_<user> in the temporary folder. That is
+    inductor's own rule (``torch._inductor.runtime.cache_dir_utils.cache_dir``, which a test
+    compares), restated because importing it imports the compiler: seconds."""
+    folder = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    if folder is None:
+        try:
+            user = getpass.getuser()
+        except (KeyError, ModuleNotFoundError, OSError):
+            user = f"uid_{os.getuid()}" if hasattr(os, "getuid") else "unknown_user"
+        folder = os.path.join(tempfile.gettempdir(), "torchinductor_" + re.sub(r'[\\/:*?"<>|]', "_", user))
+    return Path(os.path.abspath(folder)) / "neuroevo-packages"
+
+
+def _source_files(objects):
+    """The source files of the classes of ``objects`` and their bases (torch's and the
+    builtins' aside), and of the rollout modules; None where a class has no file (one defined
+    in a notebook or at the prompt)."""
+    files = {importlib.util.find_spec(name).origin for name in SOURCES}  # found, not imported
+    for obj in objects:
+        for cls in type(obj).__mro__:
+            if cls.__module__ == "builtins" or cls.__module__.startswith("torch"):
+                continue
+            try:
+                files.add(inspect.getsourcefile(cls))
+            except (TypeError, OSError):
+                return None
+    return None if None in files else sorted(files)
+
+
+def _settings(obj):
+    """An object's attributes as a stable text, None if any is not a plain value."""
+    items = sorted(vars(obj).items())
+    if not all(isinstance(value, PLAIN) for _, value in items):
+        return None
+    return f"{type(obj).__module__}.{type(obj).__qualname__}{items!r}"
+
+
+def package_name(kind, plant, network, settings, args, options):
+    """The file name of a kernel's package, or None where the kernel cannot be named by its
+    code and settings alone (a class without a source file, an attribute that is not a plain
+    value): it is then compiled with torch.compile in each process."""
+    files, described = _source_files((plant, network)), [_settings(plant), _settings(network)]
+    if files is None or None in described:
+        return None
+    digest = hashlib.sha256()
+    shapes = [(tuple(t.shape), str(t.dtype), str(t.device)) for t in pytree.tree_leaves(args)]
+    for part in (kind, *described, repr(settings), repr(shapes), repr(sorted(options.items())), torch.__version__):
+        digest.update(part.encode() + b"\0")
+    for file in files:
+        digest.update(Path(file).read_bytes())
+    return f"{kind}-{digest.hexdigest()[:32]}.pt2"
+
+
+class _Exported(torch.nn.Module):
+    """The kernel function as the module ``torch.export`` takes."""
+
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def forward(self, *args):
+        return self.fn(*args)
+
+
+class PackagedKernel:
+    """A kernel function for arguments of one set of shapes, loaded from its package on the
+    first call, or exported, built and saved first where there is none (announced on the
+    ``neuroevo`` logger with the time it took). The package is written to a temporary file and
+    renamed, so a process that stops midway, or another one building the same package, never
+    leaves a partial file under the package's name."""
+
+    def __init__(self, fn, name, what, options):
+        """``options``: a function giving the inductor options to build with."""
+        self.fn, self.name, self.what, self.options, self.runner = fn, name, what, options, None
+
+    def __call__(self, *args):
+        if self.runner is None:
+            self.runner = self._load_or_build(args)
+        return self.runner(*args)
+
+    def _load_or_build(self, args):
+        path = package_folder() / self.name
+        if not path.exists():
+            LOGGER.info(f"preparing the compiled rollout ({self.what}): compiled once, then "
+                        f"loaded from {path.parent} by later runs")
+            begun = time.perf_counter()
+            exported = torch.export.export(_Exported(self.fn), args, strict=False)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            handle, partial = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
+            os.close(handle)
+            try:
+                torch._inductor.aoti_compile_and_package(exported, package_path=partial,
+                                                         inductor_configs=self.options())
+                os.replace(partial, path)
+            finally:
+                Path(partial).unlink(missing_ok=True)
+            LOGGER.info(f"compiled rollout ready in {time.perf_counter() - begun:.1f} s")
+        return _Loaded(path)
+
+
+class _Loaded:
+    """A package's kernel, called as the function it was exported from. It uses the loader of
+    torch's C++ runtime, which is what ``torch._inductor.aoti_load_package`` wraps; that
+    function's module imports the compiler (seconds), where this one needs nothing more."""
+
+    def __init__(self, path):
+        self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+        self.outputs = pytree.treespec_loads(self.loader.get_call_spec()[1])
+
+    def __call__(self, *args):
+        return pytree.tree_unflatten(self.loader.boxed_run(pytree.tree_leaves(args)), self.outputs)
