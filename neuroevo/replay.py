@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import torch
 from matplotlib.figure import Figure
@@ -19,7 +20,7 @@ from matplotlib.figure import Figure
 from neuroevo.checkpoint import CheckpointError, read_data
 from neuroevo.recipe import RecipeError, named_code
 from neuroevo.resolve import build_settings
-from neuroevo.tasks.gymnasium import GymnasiumTask, episode_returns, make_vector_env
+from neuroevo.tasks.gymnasium import GymnasiumTask, episode_returns, is_mujoco, make_vector_env
 
 STRIP_FRAMES = 8
 VIDEO_FPS = 30
@@ -111,14 +112,18 @@ def rendered_episode(task, best, seed):
     """The frames of the policy's episode from ``seed`` (one copy, ``render_mode="rgb_array"``):
     the frame before each step, rendered when the policy observes it."""
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # off-screen frames: pygame needs no display
-    vec = make_vector_env(task.env_id, 1, task.kwargs, task.max_episode_steps, render_mode="rgb_array")
+    mujoco = is_mujoco(gymnasium.spec(task.env_id))
+    # the locomotion models' "track" camera follows the body; a model without one keeps the
+    # free camera (Gymnasium's MujocoRenderer), which stays where the episode starts
+    camera = {"camera_name": "track"} if mujoco else {}
+    vec = make_vector_env(task.env_id, 1, task.kwargs, task.max_episode_steps, render_mode="rgb_array", **camera)
     images, failure, hook = [], None, sys.unraisablehook
     try:
         episode_returns(vec, task.network, best["genome"].unsqueeze(0), 1, seed,
                         task.max_episode_steps, task.normalizer_of(best["policy_state"]),
                         lambda _observations, _live: images.append(np.asarray(vec.render()[0])))
     except Exception as error:  # noqa: BLE001 - the env's renderer, any failure of it
-        renderer = f" (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r})" if "mujoco" in str(vec.spec.entry_point) else ""
+        renderer = f" (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r})" if mujoco else ""
         failure = f"{task.env_id} cannot render frames on this machine{renderer}: {type(error).__name__}: {error}"
         # a renderer left half-built fails again in __del__ as the error is dropped: one line is enough
         sys.unraisablehook = lambda _unraisable: None

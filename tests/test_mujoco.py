@@ -189,3 +189,26 @@ def test_a_mujoco_replay_renders_off_screen_or_says_in_one_line_why_it_cannot(tm
     assert refused.returncode == 2
     assert refused.stderr.strip().splitlines()[-1].startswith("neuroevo: error: ")
     assert "osmesa" in refused.stderr.strip().splitlines()[-1]
+
+
+def test_a_mujoco_replay_films_from_the_camera_that_follows_the_body(tmp_path, monkeypatch):
+    """The locomotion models' "track" camera (Gymnasium's default is a free camera that stays
+    where the episode starts, so the swimmer leaves the frame); the frames are rendered from it."""
+    import mujoco
+
+    from neuroevo import replay
+
+    made = []
+
+    def recorded(*args, **kwargs):
+        made.append(make_vector_env(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(replay, "make_vector_env", recorded)
+    task = GymnasiumTask(env_id="Swimmer-v5", policy="linear", max_episode_steps=3)
+    best = {"genome": torch.zeros(task.n_genes), "policy_state": {}}
+    monkeypatch.setenv("MUJOCO_GL", "egl")
+    assert len(replay.rendered_episode(task, best, 0)) == 3
+    renderer = made[0].envs[0].unwrapped.mujoco_renderer
+    model = made[0].envs[0].unwrapped.model
+    assert renderer.camera_id == mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "track") >= 0

@@ -106,7 +106,7 @@ def make_vector_env(env_id, num_envs, env_kwargs=None, max_episode_steps=None, *
     limit = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
     try:
         spec = gymnasium.spec(env_id)
-        if isinstance(spec.entry_point, str) and spec.entry_point.startswith("gymnasium.envs.mujoco"):
+        if is_mujoco(spec):
             mujoco_warnings_to_python()
         mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
         return gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode,
@@ -115,6 +115,11 @@ def make_vector_env(env_id, num_envs, env_kwargs=None, max_episode_steps=None, *
         raise RecipeError(f"task.env_id {env_id!r}: {error}") from None
     except Exception as error:  # noqa: BLE001 - the env's own constructor, any failure of it
         raise RecipeError(f"task.env_id {env_id!r} could not be made ({type(error).__name__}: {error})") from None
+
+
+def is_mujoco(spec):
+    """Whether the env of ``spec`` is one of Gymnasium's MuJoCo envs."""
+    return isinstance(spec.entry_point, str) and spec.entry_point.startswith("gymnasium.envs.mujoco")
 
 
 def mujoco_warnings_to_python():
