@@ -31,15 +31,16 @@ call, not per row):
   ALIGN) when that drops at least half of it, so failed individuals stop costing work: the
   host counts its survivors after 50 steps, then 100, 200, ... (up to MAX_CHECK). A smaller
   batch runs its whole rollout in one call.
-- Compiles: a whole population runs a kernel compiled for its size (one thread below
-  `_Kernel.SMALL` rows, where starting threads costs more than it saves; above, one thread a
-  core that no other process holds, `free_cores`); a smaller batch (the
+- Compiles: below `_Kernel.SMALL` rows (one thread, where starting threads costs more than
+  it saves) every batch runs one kernel built ahead of time with a dynamic number of rows
+  (`neuroevo.rollouts.packaged`). A larger population runs a torch.compile kernel compiled for
+  its size (one thread a core that no other process holds, `free_cores`); a smaller batch (the
   champion's one-row test) is padded to a compiled size at most `_Kernel.PAD_TO` times larger;
-  compacted batches run one compile for any size. Inductor's on-disk cache keeps the compiled
-  code for later processes.
+  compacted batches run one compile for any size. Inductor's on-disk cache keeps that
+  compiled code for later processes.
 
-`neuroevo bench` measures the rates on the machine at hand. A whole population's one-thread
-kernel is built ahead of time into a package that later processes load with no trace
+`neuroevo bench` measures the rates on the machine at hand. A one-thread kernel is built
+ahead of time into a package that later processes load with no trace
 (`neuroevo.rollouts.packaged`); a torch.compile kernel's first call in a process traces the loop
 again even when inductor's cache holds its code (`kernel_layer` keeps that trace one op per
 input, not per input and unit); a cold compile takes tens of seconds either way.
@@ -213,13 +214,14 @@ def _arm_kernel(plant, network, torque_scale, steps):
 
 
 class _Kernel:
-    """A kernel compiled two ways. Whole populations (up to MAX_STATIC sizes) get a compile
-    for their exact size, which inductor fuses whole and runs on every thread; compacted and
-    padded batches get one compile for every size, the population dimension of their arguments
-    marked dynamic, which saves a recompile per size. Both run the graph pass of
-    `neuroevo.rollouts.columns`. A population under SMALL runs both on one thread: below it
-    the threads cost more to start and join each iteration than they save; a larger one on
-    the cores that no other process holds when it compiles (`free_cores`).
+    """A kernel, compiled one of three ways. Below SMALL rows, where threads cost more to start
+    and join each iteration than they save, one package built ahead of time serves every batch
+    (`package`). From SMALL rows on, on the cores that no other process holds when it compiles
+    (`free_cores`), torch.compile: whole populations (up to MAX_STATIC sizes) get a compile for
+    their exact size, which inductor fuses whole and runs on every thread; compacted and padded
+    batches get one compile for every size, the population dimension of their arguments marked
+    dynamic, which saves a recompile per size. All run the graph pass of
+    `neuroevo.rollouts.columns`.
 
     A float64 kernel on an AVX-512 CPU is built for AVX2 (`float64_simdlen`).
 
@@ -230,7 +232,7 @@ class _Kernel:
     SMALL = 1024
     PAD_TO = 128
 
-    def __init__(self, fn, size, dtype, name, identity):
+    def __init__(self, fn, size, dtype, name, identity, batch_tensors):
         # while_loop graphs are left out of inductor's on-disk graph cache unless marked; the
         # cache key hashes the loop's subgraphs, so a changed plant or controller is a new key
         options = {"unsafe_marked_cacheable_functions":
@@ -257,6 +259,9 @@ class _Kernel:
         if simdlen is not None:
             options["cpp.simdlen"] = simdlen
         self.fn, self.options, self.identity, self.small = fn, options, identity, size < self.SMALL
+        # the kernel's arguments: the columns, `batch_tensors` tensors of a row each, the
+        # weights (a row a column), then tensors the batch does not change
+        self.batch_tensors = batch_tensors
         self.sizes, self.name, self._dynamic_ready = {}, name, False
 
     # made on first use: torch.compile's set-up imports dynamo, seconds that a process whose
@@ -277,39 +282,40 @@ class _Kernel:
         return {**self.options, "post_grad_custom_pre_pass": SplitColumns()}
 
     def for_batch(self, size: int):
-        """(compiled function, rows) for a population of `size`: the whole-population kernel
-        for `rows` >= `size` rows (`_whole`), the population padded to them. A size already
-        compiled, or a compiled size at most PAD_TO times as large (so the champion's one-row
-        test reuses the population's kernel), else a new one (at least ALIGN rows: no size-1
-        specialization), or the dynamic compile once MAX_STATIC sizes are taken."""
+        """(compiled function, rows) for a population of `size`, padded to `rows` >= `size`
+        rows (at least ALIGN: no size-1 specialization). Below SMALL rows, the kernel's package
+        (`package`), which serves every size. Else the static compile of a size already
+        compiled, or of one at most PAD_TO times as large (so the champion's one-row test
+        reuses the population's kernel), else of a new size, or the dynamic compile once
+        MAX_STATIC sizes are taken."""
+        if self.package is not None:
+            return self.package, max(size, ALIGN)
         fits = [n for n in self.sizes if size <= n <= max(self.PAD_TO * size, ALIGN)]
         if fits:
             rows = min(fits)
         elif len(self.sizes) < self.MAX_STATIC:
             rows = max(size, ALIGN)
-            self.sizes[rows] = self._whole(f"{self.name}, {rows} rows")
+            self.sizes[rows] = _announced(self.static, f"{self.name}, {rows} rows")
         else:
             return self.dynamic, max(size, ALIGN)
         return self.sizes[rows], rows
 
-    def _whole(self, what):
-        """The kernel of one population size: on one thread (below SMALL rows), its
-        ahead-of-time package (`neuroevo.rollouts.packaged`), which a later process loads at
-        once; else, or where the kernel cannot be named by its code and settings, the static
-        torch.compile. Which one is settled by the first call's arguments."""
-        from neuroevo.rollouts.packaged import PackagedKernel, package_name
+    @functools.cached_property
+    def package(self):
+        """On one thread (below SMALL rows), the kernel built ahead of time with a dynamic
+        batch dimension (`neuroevo.rollouts.packaged`), which later processes load at once and
+        which serves every batch below SMALL rows, compacted ones too; None above, or where
+        the kernel cannot be named by its code and settings alone."""
+        from neuroevo.rollouts.packaged import PackagedKernel, package_identity
 
-        chosen = None
+        if not self.small or package_identity(*self.identity[1:3]) is None:
+            return None
+        return PackagedKernel(self.fn, self.identity, self.batch_tensors, self.options, self.compile_options,
+                              f"{self.name}, any number of rows up to {self.SMALL - 1}", ALIGN, self.SMALL - 1)
 
-        def call(*args):
-            nonlocal chosen
-            if chosen is None:
-                name = package_name(*self.identity, args, self.options) if self.small else None
-                chosen = PackagedKernel(self.fn, name, what, self.compile_options) if name else \
-                    _announced(self.static, what)
-            return chosen(*args)
-
-        return call
+    def compacted(self):
+        """The function for a compacted batch: the package, else the dynamic compile."""
+        return self.package if self.package is not None else self.dynamic
 
     def dynamic(self, columns, *args):
         """The dynamic compile; the batch is the first dimension of the state's columns and
@@ -395,7 +401,8 @@ def _kernel(kind, plant, network, steps, tensor, size, extra=()):
         make = _cart_pole_kernel(plant, network, steps) if kind == "cart_pole" else \
             _arm_kernel(plant, network, extra, steps)
         name = f"{type(plant).__name__} with {type(network).__name__}, {str(tensor.dtype).removeprefix('torch.')}"
-        _KERNELS[key] = _Kernel(make, size, tensor.dtype, name, (kind, plant, network, (steps, tuple(extra))))
+        _KERNELS[key] = _Kernel(make, size, tensor.dtype, name, (kind, plant, network, (steps, tuple(extra))),
+                                2 if kind == "cart_pole" else 1)  # (alive, count), or (total,)
     return key, _KERNELS[key]
 
 
@@ -483,7 +490,7 @@ class _CompiledBatch:
         return alive, count, min(int(iterations) * self.steps, n_steps)
 
     def keep(self, index):
-        self.step_fn = self.kernel.dynamic
+        self.step_fn = self.kernel.compacted()
         self.columns = tuple(c[index] for c in self.columns)
         self.weights = tuple(w[..., index] for w in self.weights)
 

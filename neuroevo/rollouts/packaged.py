@@ -75,15 +75,37 @@ def _settings(obj):
     return f"{type(obj).__module__}.{type(obj).__qualname__}{items!r}"
 
 
-def package_name(kind, plant, network, settings, args, options):
-    """The file name of a kernel's package, or None where the kernel cannot be named by its
-    code and settings alone (a class without a source file, an attribute that is not a plain
-    value): it is then compiled with torch.compile in each process."""
+def package_identity(plant, network):
+    """The settings and source files that name a kernel of ``plant`` and ``network``, or None
+    where they cannot (a class without a source file, an attribute that is not a plain value):
+    such a kernel is compiled with torch.compile in each process."""
     files, described = _source_files((plant, network)), [_settings(plant), _settings(network)]
-    if files is None or None in described:
+    return None if files is None or None in described else (described, files)
+
+
+def batch_shapes(args, batch_tensors, rows):
+    """``torch.export``'s ``dynamic_shapes`` of a kernel's arguments: the batch is dimension 0
+    of every column (the first argument) and of the next ``batch_tensors`` arguments, and the
+    last dimension of each weight tensor (the argument after them); ``rows`` is its
+    ``torch.export.Dim``. The other arguments keep their shapes."""
+    columns, rest = args[0], args[1:]
+    weights = rest[batch_tensors]
+    return (tuple({0: rows} for _ in columns), *({0: rows} for _ in range(batch_tensors)),
+            tuple({w.dim() - 1: rows} for w in weights), *(None for _ in rest[batch_tensors + 1:]))
+
+
+def package_name(kind, plant, network, settings, args, batch_tensors, options):
+    """The file name of the package of a kernel with these arguments, whatever their number
+    of rows (`batch_shapes`), or None where `package_identity` is None."""
+    identity = package_identity(plant, network)
+    if identity is None:
         return None
-    digest = hashlib.sha256()
-    shapes = [(tuple(t.shape), str(t.dtype), str(t.device)) for t in pytree.tree_leaves(args)]
+    (described, files), digest = identity, hashlib.sha256()
+    shapes = pytree.tree_map(lambda t: (tuple(t.shape), str(t.dtype), str(t.device)), args)
+    shapes = (tuple((("P",), d, v) for _, d, v in shapes[0]),
+              *((("P", *s[1:]), d, v) for s, d, v in shapes[1:1 + batch_tensors]),
+              tuple(((*s[:-1], "P"), d, v) for s, d, v in shapes[1 + batch_tensors]),
+              *shapes[2 + batch_tensors:])
     for part in (kind, *described, repr(settings), repr(shapes), repr(sorted(options.items())), torch.__version__):
         digest.update(part.encode() + b"\0")
     for file in files:
@@ -103,15 +125,18 @@ class _Exported(torch.nn.Module):
 
 
 class PackagedKernel:
-    """A kernel function for arguments of one set of shapes, loaded from its package on the
-    first call, or exported, built and saved first where there is none (announced on the
-    ``neuroevo`` logger with the time it took). The package is written to a temporary file and
-    renamed, so a process that stops midway, or another one building the same package, never
-    leaves a partial file under the package's name."""
+    """A kernel function for batches of ``low`` to ``high`` rows, loaded from its package on
+    the first call, or exported (with a dynamic batch dimension, `batch_shapes`), built and
+    saved first where there is none (announced on the ``neuroevo`` logger with the time it
+    took). The package is written to a temporary file and renamed, so a process that stops
+    midway, or another one building the same package, never leaves a partial file under the
+    package's name. ``identity``: the kernel's kind, plant, network and settings;
+    ``options``: the inductor options it is named by, ``build_options()`` those it is built
+    with."""
 
-    def __init__(self, fn, name, what, options):
-        """``options``: a function giving the inductor options to build with."""
-        self.fn, self.name, self.what, self.options, self.runner = fn, name, what, options, None
+    def __init__(self, fn, identity, batch_tensors, options, build_options, what, low, high):
+        self.fn, self.identity, self.batch_tensors, self.runner = fn, identity, batch_tensors, None
+        self.options, self.build_options, self.what, self.bounds = options, build_options, what, (low, high)
 
     def __call__(self, *args):
         if self.runner is None:
@@ -119,18 +144,20 @@ class PackagedKernel:
         return self.runner(*args)
 
     def _load_or_build(self, args):
-        path = package_folder() / self.name
+        path = package_folder() / package_name(*self.identity, args, self.batch_tensors, self.options)
         if not path.exists():
             LOGGER.info(f"preparing the compiled rollout ({self.what}): compiled once, then "
                         f"loaded from {path.parent} by later runs")
             begun = time.perf_counter()
-            exported = torch.export.export(_Exported(self.fn), args, strict=False)
+            rows = torch.export.Dim("rows", min=self.bounds[0], max=self.bounds[1])
+            exported = torch.export.export(_Exported(self.fn), args, strict=False,
+                                           dynamic_shapes=(batch_shapes(args, self.batch_tensors, rows),))
             path.parent.mkdir(parents=True, exist_ok=True)
             handle, partial = tempfile.mkstemp(suffix=".pt2", dir=path.parent)
             os.close(handle)
             try:
                 torch._inductor.aoti_compile_and_package(exported, package_path=partial,
-                                                         inductor_configs=self.options())
+                                                         inductor_configs=self.build_options())
                 os.replace(partial, path)
             finally:
                 Path(partial).unlink(missing_ok=True)
