@@ -262,7 +262,7 @@ class _Kernel:
         # the kernel's arguments: the columns, `batch_tensors` tensors of a row each, the
         # weights (a row a column), then tensors the batch does not change
         self.batch_tensors = batch_tensors
-        self.sizes, self.name, self._dynamic_ready = {}, name, False
+        self.sizes, self.name, self._dynamic_ready = set(), name, False
 
     # made on first use: torch.compile's set-up imports dynamo, seconds that a process whose
     # kernels all come from packages is spared
@@ -292,13 +292,12 @@ class _Kernel:
             return self.package, max(size, ALIGN)
         fits = [n for n in self.sizes if size <= n <= max(self.PAD_TO * size, ALIGN)]
         if fits:
-            rows = min(fits)
-        elif len(self.sizes) < self.MAX_STATIC:
+            return self.static, min(fits)
+        if len(self.sizes) < self.MAX_STATIC:
             rows = max(size, ALIGN)
-            self.sizes[rows] = _announced(self.static, f"{self.name}, {rows} rows")
-        else:
-            return self.dynamic, max(size, ALIGN)
-        return self.sizes[rows], rows
+            self.sizes.add(rows)
+            return _announced(self.static, f"{self.name}, {rows} rows"), rows
+        return self.dynamic, max(size, ALIGN)
 
     @functools.cached_property
     def package(self):

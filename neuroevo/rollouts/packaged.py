@@ -4,13 +4,15 @@ torch.compile's on-disk cache keeps a kernel's compiled code, but every new proc
 loop again before it finds that code: seconds before the first step. A `PackagedKernel` instead
 exports the kernel once (``torch.export``), builds it with AOTInductor
 (``torch._inductor.aoti_compile_and_package``, the same inductor options and graph pass as the
-torch.compile path) into a ``.pt2`` file, and any later process loads that file
-(``aoti_load_package``) in milliseconds, with no trace. The loop runs in the package's C++
-wrapper.
+torch.compile path) into a ``.pt2`` file, and any later process loads that file with torch's
+C++ loader in milliseconds, with no trace. The loop runs in the package's C++ wrapper. The
+package is exported with a dynamic number of rows (`batch_shapes`), so one package serves every
+batch size it is built for.
 
 A package's file name is a digest (`package_name`) of everything its code depends on: the
 kernel's kind and settings (the plant's and the controller's class and attributes, the steps
-unrolled, the extra settings), the shapes and dtypes of its arguments, the compile options,
+unrolled, the extra settings), the dtypes and shapes of its arguments but their number of
+rows, the compile options,
 torch's version, and the source files of the plant's and the controller's classes and their
 bases and of the rollout modules. A change there gives a new name, so a stale package is never
 loaded. The digest does not see code outside those files that a plant calls: after changing
