@@ -10,6 +10,7 @@ runs with NEUROEVO_COMPILE=0 (tests/conftest.py), so these tests ask for the com
 """
 import math
 import os
+import types
 import warnings
 
 import pytest
@@ -493,3 +494,23 @@ def test_threaded_kernels_take_only_the_cores_no_other_process_holds(monkeypatch
 
     monkeypatch.setattr(engine, "running_threads", unreadable)
     assert engine.free_cores() == 4
+
+
+def test_a_threaded_kernel_runs_each_rollout_on_the_cores_free_then_and_torch_gets_its_threads_back(monkeypatch):
+    monkeypatch.setattr(engine.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    monkeypatch.setattr(engine.time, "sleep", lambda seconds: None)
+    before = torch.get_num_threads()
+    threaded, one_thread = types.SimpleNamespace(small=False), types.SimpleNamespace(small=True)
+    for running, free in ((1, 4), (3, 2), (6, 1)):  # read at each rollout, not once
+        monkeypatch.setattr(engine, "running_threads", lambda: running)
+        with engine.on_free_cores(threaded):
+            assert torch.get_num_threads() == free
+        assert torch.get_num_threads() == before
+        with engine.on_free_cores(one_thread):
+            assert torch.get_num_threads() == before
+    with pytest.raises(RuntimeError), engine.on_free_cores(threaded):
+        raise RuntimeError("a failing rollout")
+    assert torch.get_num_threads() == before
+    options = engine._Kernel(None, engine._Kernel.SMALL, torch.float32, "k", None, 2).options
+    assert options["cpp.dynamic_threads"] and options["cpp.threads"] == 4  # the count is the rollout's
+    assert "cpp.dynamic_threads" not in engine._Kernel(None, 100, torch.float32, "k", None, 2).options

@@ -34,7 +34,8 @@ call, not per row):
 - Compiles: below `_Kernel.SMALL` rows (one thread, where starting threads costs more than
   it saves) every batch runs one kernel built ahead of time with a dynamic number of rows
   (`neuroevo.rollouts.packaged`). A larger population runs a torch.compile kernel compiled for
-  its size (one thread a core that no other process holds, `free_cores`); a smaller batch (the
+  its size, whose threads are chosen each rollout: one a core that no other process holds then
+  (`free_cores`, `on_free_cores`); a smaller batch (the
   champion's one-row test) is padded to a compiled size at most `_Kernel.PAD_TO` times larger;
   compacted batches run one compile for any size. Inductor's on-disk cache keeps that
   compiled code for later processes.
@@ -63,6 +64,7 @@ line of warning names the log file that holds the compiler's whole output
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
@@ -216,8 +218,8 @@ def _arm_kernel(plant, network, torque_scale, steps):
 class _Kernel:
     """A kernel, compiled one of three ways. Below SMALL rows, where threads cost more to start
     and join each iteration than they save, one package built ahead of time serves every batch
-    (`package`). From SMALL rows on, on the cores that no other process holds when it compiles
-    (`free_cores`), torch.compile: whole populations (up to MAX_STATIC sizes) get a compile for
+    (`package`). From SMALL rows on, torch.compile, its thread count left to the rollout
+    (`on_free_cores`): whole populations (up to MAX_STATIC sizes) get a compile for
     their exact size, which inductor fuses whole and runs on every thread; compacted and padded
     batches get one compile for every size, the population dimension of their arguments marked
     dynamic, which saves a recompile per size. All run the graph pass of
@@ -252,9 +254,11 @@ class _Kernel:
                    # loops with (P,) buffers between them. One loop for the whole body: the
                    # same arithmetic, bit for bit, and fewer passes over memory
                    "max_fusion_size": 4096}
-        # the threads are fixed when the kernel compiles; a thread whose core another process
-        # holds makes every iteration's join wait for the scheduler, so only free cores count
-        options["cpp.threads"] = 1 if size < self.SMALL else free_cores()
+        # a threaded kernel takes its thread count from OpenMP when it runs (dynamic_threads),
+        # so that each rollout can run on the cores free then (`on_free_cores`)
+        options["cpp.threads"] = 1 if size < self.SMALL else len(os.sched_getaffinity(0))
+        if size >= self.SMALL:
+            options["cpp.dynamic_threads"] = True
         simdlen = float64_simdlen(dtype)
         if simdlen is not None:
             options["cpp.simdlen"] = simdlen
@@ -347,17 +351,35 @@ def _announced(compiled, what):
     return call
 
 
-def free_cores(samples=5):
+@contextlib.contextmanager
+def on_free_cores(kernel):
+    """Runs a threaded kernel (`_Kernel`, SMALL rows or more) on one thread a core that no other
+    process is running on now (`free_cores`), torch's thread count restored after; a one-thread
+    kernel as it is. A thread whose core another process holds makes every loop iteration's join
+    wait for the scheduler, slower than one thread alone; and the load changes while a run
+    goes on, so the count is read at each rollout, not fixed when the kernel compiles. The
+    results do not depend on it: every row is computed alone."""
+    if kernel.small:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(free_cores())
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def free_cores(samples=3):
     """The cores of this process (its CPU affinity) that no other process is running on now:
-    the median over ``samples`` readings, 10 ms apart, of the running threads that
-    /proc/loadavg counts, less this one; at least 1, and all of them where /proc is not there.
-    A kernel's results do not depend on its threads (every row is computed alone)."""
+    the median over ``samples`` readings, 1 ms apart, of the running threads that
+    /proc/loadavg counts, less this one; at least 1, and all of them where /proc is not there."""
     cores = len(os.sched_getaffinity(0))
     try:
         running = []
         for _ in range(samples):
             running.append(running_threads())
-            time.sleep(0.01)
+            time.sleep(0.001)
     except (OSError, ValueError, IndexError):
         return cores
     others = sorted(running)[samples // 2] - 1
@@ -415,14 +437,15 @@ def _identity(obj):
     return f"{type(obj).__module__}.{type(obj).__qualname__}", settings
 
 
-def _run_compiled(key, run, stats):
-    """`run()`, or `_FAILED` if it raises: the kernel is marked failed, the error and its
-    full text go to the compile log, and one line of warning names the log."""
+def _run_compiled(key, kernel, run, stats):
+    """`run()` on the kernel's threads (`on_free_cores`), or `_FAILED` if it raises: the kernel
+    is marked failed, the error and its full text go to the compile log, and one line of
+    warning names the log."""
     try:
         stats.compiled = True
         # the inputs are detached, so grad mode changes nothing but the guards: always off, one
         # trace (a run's fitness is evaluated under the optimizer's no_grad, its champion test not)
-        with torch.no_grad():
+        with torch.no_grad(), on_free_cores(kernel):
             return run()
     except Exception as error:  # noqa: BLE001 - a compiler failure, of whatever kind
         log = compile_log_path()
@@ -572,7 +595,7 @@ def balance_steps_compiled(
             batch = _CompiledBatch(kernel, step_fn, steps_per_call, network, g, s)
             return _run(batch, alive, max_steps, check, compiled_shrink, return_state, stats)
 
-        result = _run_compiled(key, run, stats)
+        result = _run_compiled(key, kernel, run, stats)
         if result is not _FAILED:
             steps, state = result
             return (steps[:size], state[:size]) if return_state else steps[:size]
@@ -673,7 +696,7 @@ def tracking_error_compiled(
             return _compiled_tracking(kernel, steps_per_call, network, genomes, state0,
                                    q_desired, qd_desired, n_steps, stats)[:size]
 
-        result = _run_compiled(key, run, stats)
+        result = _run_compiled(key, kernel, run, stats)
         if result is not _FAILED:
             return result
     stats.steps = stats.calls = n_steps
