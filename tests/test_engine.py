@@ -482,18 +482,31 @@ def test_a_runs_compile_failure_goes_to_its_folders_compile_log(monkeypatch, tmp
 def test_threaded_kernels_take_only_the_cores_no_other_process_holds(monkeypatch):
     monkeypatch.setattr(engine.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
     monkeypatch.setattr(engine.time, "sleep", lambda seconds: None)
-    for running, free in ((1, 4), (2, 3), (3, 2), (4, 1), (9, 1)):  # this thread is one of them
-        monkeypatch.setattr(engine, "running_threads", lambda: running)
+    for others, free in ((0, 4), (1, 3), (2, 2), (3, 1), (8, 1)):
+        monkeypatch.setattr(engine, "others_running", lambda: others)
         assert engine.free_cores() == free
-    readings = iter([1, 9, 1, 1, 9])  # a moment's burst does not count: the median
-    monkeypatch.setattr(engine, "running_threads", lambda: next(readings))
+    readings = iter([0, 8, 0])  # a moment's burst does not count: the median
+    monkeypatch.setattr(engine, "others_running", lambda: next(readings))
     assert engine.free_cores() == 4
 
     def unreadable():
         raise OSError("no /proc")
 
-    monkeypatch.setattr(engine, "running_threads", unreadable)
+    monkeypatch.setattr(engine, "others_running", unreadable)
     assert engine.free_cores() == 4
+
+
+def test_this_processs_own_running_threads_are_not_counted_as_another_processs_load(monkeypatch, tmp_path):
+    """/proc/loadavg counts 5 threads running; 2 of them are this process's (one of its OpenMP
+    threads still spinning after a kernel), one of its threads sleeps: 3 are others'."""
+    (tmp_path / "loadavg").write_text("1.52 0.98 0.77 5/412 98765\n")
+    for thread, state in (("101", "R"), ("102", "S"), ("103", "R")):
+        (tmp_path / "self" / "task" / thread).mkdir(parents=True)
+        (tmp_path / "self" / "task" / thread / "stat").write_text(f"{thread} (pt main) {state} 1 101 101 0 -1\n")
+    monkeypatch.setattr(engine, "PROC", tmp_path)
+    assert engine.others_running() == 3
+    (tmp_path / "loadavg").write_text("0.10 0.20 0.30 1/412 98765\n")  # a reading taken a moment earlier
+    assert engine.others_running() == 0
 
 
 def test_a_threaded_kernel_runs_each_rollout_on_the_cores_free_then_and_torch_gets_its_threads_back(monkeypatch):
@@ -501,8 +514,8 @@ def test_a_threaded_kernel_runs_each_rollout_on_the_cores_free_then_and_torch_ge
     monkeypatch.setattr(engine.time, "sleep", lambda seconds: None)
     before = torch.get_num_threads()
     threaded, one_thread = types.SimpleNamespace(small=False), types.SimpleNamespace(small=True)
-    for running, free in ((1, 4), (3, 2), (6, 1)):  # read at each rollout, not once
-        monkeypatch.setattr(engine, "running_threads", lambda: running)
+    for others, free in ((0, 4), (2, 2), (5, 1)):  # read at each rollout, not once
+        monkeypatch.setattr(engine, "others_running", lambda: others)
         with engine.on_free_cores(threaded):
             assert torch.get_num_threads() == free
         assert torch.get_num_threads() == before

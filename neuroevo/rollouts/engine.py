@@ -89,6 +89,7 @@ STEPS_PER_CALL = 5  # derivative evaluations unrolled in one loop iteration
 SHRINK = 0.5  # compact the cart-pole batch when at most this fraction of it is alive
 COMPACT_FROM = 512  # ... if it has at least this many rows (compiled; eager: always)
 MAX_CHECK = 1600  # the longest interval between survivor counts, in steps
+PROC = Path("/proc")  # where `others_running` reads the machine's and this process's threads
 ALIGN = 16  # compacted and tiny batches are padded to a multiple of this many individuals
 ROLLOUTS = ("eager", "compiled")  # the tasks' rollouts: neuroevo.rollouts.eager, or this module
 # a task's `rollout` setting: one of them, or "auto", which `chosen_rollout` resolves
@@ -372,23 +373,26 @@ def on_free_cores(kernel):
 
 def free_cores(samples=3):
     """The cores of this process (its CPU affinity) that no other process is running on now:
-    the median over ``samples`` readings, 1 ms apart, of the running threads that
-    /proc/loadavg counts, less this one; at least 1, and all of them where /proc is not there."""
+    the median over ``samples`` readings, 1 ms apart, of `others_running`; at least 1, and all
+    of them where /proc is not there."""
     cores = len(os.sched_getaffinity(0))
     try:
-        running = []
+        others = []
         for _ in range(samples):
-            running.append(running_threads())
+            others.append(others_running())
             time.sleep(0.001)
     except (OSError, ValueError, IndexError):
         return cores
-    others = sorted(running)[samples // 2] - 1
-    return max(1, min(cores, cores - others))
+    return max(1, min(cores, cores - sorted(others)[samples // 2]))
 
 
-def running_threads():
-    """The threads running or ready to run on the machine now, this one included."""
-    return int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
+def others_running():
+    """The threads of other processes running or ready to run now: those that /proc/loadavg
+    counts, less this process's own (its OpenMP threads spin a while after a threaded kernel
+    returns, and must not count as another process's load)."""
+    machine = int((PROC / "loadavg").read_text().split()[3].split("/")[0])
+    own = sum(stat.read_text().rsplit(")", 1)[1].split()[0] == "R" for stat in (PROC / "self/task").glob("*/stat"))
+    return max(0, machine - own)
 
 
 def float64_simdlen(dtype, capability=None):
