@@ -43,7 +43,7 @@ def main(argv=None):
         busy = subprocess.Popen(BUSY) if beside == "a busy process" else None
         try:
             time.sleep(0.5 if busy else 0.0)
-            for rep in range(args.reps):
+            for rep in range(-1, args.reps):  # rep -1 warms each way up, untimed
                 for way, count in ways.items():
                     threads = count()
                     engine.free_cores = lambda threads=threads: threads
@@ -52,6 +52,8 @@ def main(argv=None):
                     rate = args.population * args.steps / (time.perf_counter() - begun) / 1e6
                     first = steps if first is None else first
                     assert torch.equal(steps, first), "the thread count changed the result"
+                    if rep < 0:
+                        continue
                     rows.append({"beside": beside, "rep": rep, "way": way, "threads": threads,
                                  "M_steps_per_s": round(rate, 2), "load_average": os.getloadavg()[0]})
                     print(f"beside {beside}, rep {rep}: {way} ({threads}): {rate:.1f} M individual-steps/s, "
