@@ -221,9 +221,9 @@ class _Kernel:
     and join each iteration than they save, one package built ahead of time serves every batch
     (`package`). From SMALL rows on, torch.compile, its thread count left to the rollout
     (`on_free_cores`): whole populations (up to MAX_STATIC sizes) get a compile for
-    their exact size, which inductor fuses whole and runs on every thread; compacted and padded
-    batches get one compile for every size, the population dimension of their arguments marked
-    dynamic, which saves a recompile per size. All run the graph pass of
+    their exact size, which inductor fuses whole and runs on the rollout's threads; compacted
+    and padded batches get one compile for every size, the population dimension of their
+    arguments marked dynamic, which saves a recompile per size. All run the graph pass of
     `neuroevo.rollouts.columns`.
 
     A float64 kernel on an AVX-512 CPU is built for AVX2 (`float64_simdlen`).
