@@ -45,9 +45,9 @@ def best(runs):
 
 
 def table_rows(before, after):
-    rows = []
+    rows, after_best = [], best(after)
     for name, (old, higher) in best(before).items():
-        new = best(after).get(name, (None, higher))[0]
+        new = after_best.get(name, (None, higher))[0]
         ratio = "" if new is None else f"{(new / old if higher else old / new):.2f}"
         rows.append([name, f"{old:.2f}", "" if new is None else f"{new:.2f}", ratio])
     return rows
@@ -73,11 +73,11 @@ def main(argv=None):
     with tempfile.TemporaryDirectory(prefix="neuroevo-versions-") as scratch:
         scratch = Path(scratch)
         trees = {}
-        for label, rev in (("before", args.before), ("after", args.after)):
-            trees[label] = scratch / label
-            subprocess.run(["git", "worktree", "add", "--detach", str(trees[label]), rev], check=True,
-                           capture_output=True)
         try:
+            for label, rev in (("before", args.before), ("after", args.after)):
+                subprocess.run(["git", "worktree", "add", "--detach", str(scratch / label), rev], check=True,
+                               capture_output=True)
+                trees[label] = scratch / label
             runs = {"before": [], "after": []}
             for repeat in range(-1, args.repeats):  # repeat -1 fills each commit's cache, untimed
                 for label, tree in trees.items():

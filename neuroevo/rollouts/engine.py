@@ -257,13 +257,14 @@ class _Kernel:
                    "max_fusion_size": 4096}
         # a threaded kernel takes its thread count from OpenMP when it runs (dynamic_threads),
         # so that each rollout can run on the cores free then (`on_free_cores`)
-        options["cpp.threads"] = 1 if size < self.SMALL else len(os.sched_getaffinity(0))
-        if size >= self.SMALL:
+        self.small = size < self.SMALL
+        options["cpp.threads"] = 1 if self.small else len(os.sched_getaffinity(0))
+        if not self.small:
             options["cpp.dynamic_threads"] = True
         simdlen = float64_simdlen(dtype)
         if simdlen is not None:
             options["cpp.simdlen"] = simdlen
-        self.fn, self.options, self.identity, self.small = fn, options, identity, size < self.SMALL
+        self.fn, self.options, self.identity = fn, options, identity
         # the kernel's arguments: the columns, `batch_tensors` tensors of a row each, the
         # weights (a row a column), then tensors the batch does not change
         self.batch_tensors = batch_tensors
