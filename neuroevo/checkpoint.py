@@ -40,7 +40,7 @@ class CheckpointError(InputError):
 # Keys added to the recipe after run folders already existed, with the value every run had
 # before: at that value such a key is left out of the fingerprint and of the comparison, so a
 # checkpoint written before the key existed still resumes.
-ADDED = {"run.champion": "fittest"}
+ADDED = {"run.champion": "fittest", "task.reward_shift": 0.0}
 
 
 def kept(recipe):

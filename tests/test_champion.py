@@ -112,11 +112,12 @@ def test_a_plain_task_s_centre_is_scored_by_its_own_fitness_uncounted(tmp_path):
     assert best["fitness"] == float(run.setup.task.fitness(best["genome"].unsqueeze(0))[0])
 
 
-def test_a_run_folder_from_before_the_champion_key_resumes_with_its_fingerprint():
+@pytest.mark.parametrize("section, key, new", [("run", "champion", "centre"), ("task", "reward_shift", 1.0)])
+def test_a_run_folder_from_before_a_key_was_added_resumes_with_its_fingerprint(section, key, new):
     recipe = resolve(load_recipe(RECIPES / "gym_cartpole_mga.toml")).recipe
-    older = {**recipe, "run": {k: v for k, v in recipe["run"].items() if k != "champion"}}
-    assert recipe["run"]["champion"] == "fittest"
+    older = {**recipe, section: {k: v for k, v in recipe[section].items() if k != key}}
+    assert key in recipe[section] and recipe[section][key] != new
     assert fingerprint(older) == fingerprint(recipe) and changed_keys(older, recipe) == []
-    centre = {**recipe, "run": {**recipe["run"], "champion": "centre"}}
-    assert fingerprint(centre) != fingerprint(recipe) and changed_keys(older, centre) == ["run.champion"]
+    newer = {**recipe, section: {**recipe[section], key: new}}
+    assert fingerprint(newer) != fingerprint(recipe) and changed_keys(older, newer) == [f"{section}.{key}"]
 

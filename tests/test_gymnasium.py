@@ -50,9 +50,10 @@ def recipe(tmp_path, env_id="Acrobot-v1", steps=30, normalize="true"):
     return path
 
 
-def hand_written_returns(env_id, genomes, episodes, seed, steps, to_action):
+def hand_written_returns(env_id, genomes, episodes, seed, steps, to_action, shift=0.0):
     """The loop a user would write: make_vec, reset (a native env with the seed, a sync env's
-    copies with seed + episode index), step, sum the rewards of each copy until its episode ends."""
+    copies with seed + episode index), step, sum the rewards (less ``shift``) of each copy until
+    its episode ends."""
     native = gymnasium.spec(env_id).vector_entry_point is not None
     env = gymnasium.make_vec(env_id, num_envs=len(genomes) * episodes, max_episode_steps=steps,
                              vectorization_mode="vector_entry_point" if native else "sync")
@@ -65,7 +66,7 @@ def hand_written_returns(env_id, genomes, episodes, seed, steps, to_action):
         x = torch.as_tensor(obs, dtype=torch.float32).view(len(genomes), episodes, -1)
         y = net(genomes, x).reshape(env.num_envs, -1).numpy().astype(np.float64)
         obs, reward, terminated, truncated, _ = env.step(to_action(y))
-        total += np.where(done, 0.0, reward)
+        total += np.where(done, 0.0, reward - shift)
         done |= terminated | truncated
     return total.reshape(len(genomes), episodes).mean(1)
 
@@ -89,6 +90,24 @@ def test_returns_equal_a_hand_written_loop(env_id, to_action):
     assert task.metrics(genomes[0])["return_best"] == expected.max()
     task.fitness(genomes)  # the next generation meets other start states
     assert not np.array_equal(task.last_returns, expected)
+
+
+def test_the_reward_shift_is_paid_on_each_training_step_lived_and_never_in_the_test():
+    """LunarLander's copies crash after different numbers of steps, so the shift's toll differs
+    between them; the test episodes, which pick the best and decide success, see the env's reward."""
+    genomes = torch.empty(5, GymnasiumTask(env_id="LunarLander-v3", hidden=4).n_genes).uniform_(
+        -1, 1, generator=torch.Generator().manual_seed(1))
+    tasks = {shift: GymnasiumTask(env_id="LunarLander-v3", hidden=4, episodes=2, max_episode_steps=STEPS,
+                                  reward_shift=shift, test_episodes=2) for shift in (0.0, 2.5)}
+    for task in tasks.values():
+        task.start(seed=7)
+        task.fitness(genomes)
+    expected = hand_written_returns("LunarLander-v3", genomes, 2, generation_seed(7, 0), STEPS,
+                                    lambda y: y.argmax(1), shift=2.5)
+    np.testing.assert_allclose(tasks[2.5].last_returns, expected, rtol=1e-12)
+    tolls = tasks[0.0].last_returns - tasks[2.5].last_returns
+    assert tolls.min() > 0 and tolls.max() > tolls.min() and tolls.max() <= 2.5 * STEPS
+    assert tasks[2.5].champion_return(genomes[0]) == tasks[0.0].champion_return(genomes[0])
 
 
 def test_a_recurrent_policy_carries_its_memory_within_an_episode_from_zero():

@@ -125,13 +125,15 @@ def test_a_torch_module_policy_runs_two_generations_on_swimmer(tmp_path, monkeyp
 
 def test_the_recipes_hold_the_settings_and_budgets_their_headers_state():
     """Linear policy, standardized observations (raw for Swimmer's ARS, V1), one 1,000-step
-    episode a policy; the ARS recipes' settings and thresholds; each MGA recipe has its ARS
-    recipe's env, threshold and episode budget."""
+    episode a policy; the survival bonus shifted off where the env pays one (Hopper, Walker2d);
+    the ARS recipes' settings and thresholds; each MGA recipe has its ARS recipe's env,
+    threshold and episode budget."""
     setups = {path.stem: resolve(load_recipe(path)) for path in MUJOCO}
     for name, setup in setups.items():
         task = setup.task
         assert (task.policy, task.normalize_observations, task.episodes, task.max_episode_steps) == \
                ("linear", name != "mujoco_swimmer_ars", 1, 1000), name
+        assert task.reward_shift == (1.0 if task.env_id in ("Hopper-v5", "Walker2d-v5") else 0.0), name
     for name, (step_size, directions, top, noise, threshold) in ARS.items():
         setup = setups[name]
         assert setup.recipe["optimizer"] == {"name": "ars", "step_size": step_size, "noise": noise, "top": top,

@@ -26,8 +26,11 @@ envs and their autoreset modes (https://farama.org/Vector-Autoreset-Mode), and o
   ``max_episode_steps``, the cap Gymnasium's ``TimeLimit`` enforces too.
 - **Fitness** is a transform of each individual's mean return, since roulette selection needs
   non-negative values: ``"shift"``, the return minus the population's smallest (the worst scores
-  0), or ``"ranks"``, the rank divided by P - 1 (ties ordered by row). The raw returns are what
-  is logged (``return_best``, ``return_mean``, ``return_min``) and reported.
+  0), or ``"ranks"``, the rank divided by P - 1 (ties ordered by row). These returns (less
+  ``reward_shift`` a step, below) are what is logged (``return_best``, ``return_mean``, ``return_min``) and reported.
+  ``reward_shift`` is subtracted from every training step's reward (never from the test
+  episodes'): ARS's authors subtract the survival bonus of Hopper, Walker2d and Ant (1 a step)
+  this way, so that merely staying up earns nothing and selection sees the forward motion.
 - **The test episodes.** Each generation's champion (its fittest policy, or with
   ``run.champion = "centre"`` the optimizer's centre, as ARS's paper tests theta) also plays
   ``test_episodes`` episodes reset with ``seed = test_seed``, the same every generation, with
@@ -274,11 +277,13 @@ def step_live(vec, actions, live):
     return observations, rewards, done
 
 
-def episode_returns(vec, policy, population, episodes, seed, max_steps, normalizer=None, observe=None):
+def episode_returns(vec, policy, population, episodes, seed, max_steps, normalizer=None, observe=None,
+                    reward_shift=0.0):
     """``(P, episodes)`` float64 returns of one episode per copy of ``vec`` (P x episodes copies),
-    reset with ``seed``, at most ``max_steps`` steps. ``normalizer`` maps observations before
-    the policy sees them; ``observe(observations, live)`` is handed every step's raw
-    ``(copies, n)`` observations and the mask of the copies still playing."""
+    reset with ``seed``, at most ``max_steps`` steps, each step's reward less ``reward_shift``.
+    ``normalizer`` maps observations before the policy sees them; ``observe(observations,
+    live)`` is handed every step's raw ``(copies, n)`` observations and the mask of the copies
+    still playing."""
     size = len(population)
     if vec.num_envs != size * episodes:
         raise ValueError(f"the vector env has {vec.num_envs} copies, {size} x {episodes} needed")
@@ -296,7 +301,7 @@ def episode_returns(vec, policy, population, episodes, seed, max_steps, normaliz
             outputs, memory = forward(inputs.view(size, episodes, -1), memory)
             actions = actions_of(outputs.reshape(vec.num_envs, -1).numpy())
             observations, rewards, done = step_live(vec, actions, live)
-            np.add(returns, rewards, out=returns, where=live)
+            np.add(returns, rewards - reward_shift, out=returns, where=live)
             live[done] = False
             if not live.any():
                 break
@@ -330,17 +335,18 @@ def returns_to_fitness(returns, transform):
 class FitnessClosure:
     """``optimizer.step(closure)`` for a training loop: each call plays ``episodes`` episodes of
     every individual in ``env`` (a vector env of P x episodes copies), reset with the seed of
-    its call count, and returns the transformed fitness; the raw ``(P,)`` mean returns of the
-    last call are ``last_returns``. ``policy`` is a `neuroevo.controllers.Controller` (a
+    its call count, and returns the transformed fitness; the ``(P,)`` mean returns of the
+    last call (each step's reward less ``reward_shift``) are ``last_returns``. ``policy`` is a `neuroevo.controllers.Controller` (a
     ``torch.nn`` module as `neuroevo.ModuleController`), ``population`` its ``(P, n_weights)``
     genomes."""
 
     def __init__(self, env, policy, population, *, episodes=1, transform="shift", seed=0,
-                 max_steps=None):
+                 max_steps=None, reward_shift=0.0):
         if transform not in TRANSFORMS:
             raise ValueError(f"transform must be one of {TRANSFORMS}, got {transform!r}")
         self.env, self.policy, self.population = env, policy, population
         self.episodes, self.transform, self.seed = episodes, transform, seed
+        self.reward_shift = reward_shift
         self.max_steps = max_steps or env.spec.max_episode_steps
         if not self.max_steps:
             raise ValueError(f"{env.spec.id} has no max_episode_steps: pass max_steps")
@@ -348,7 +354,8 @@ class FitnessClosure:
 
     def __call__(self):
         returns = episode_returns(self.env, self.policy, self.population, self.episodes,
-                                  generation_seed(self.seed, self.calls), self.max_steps)
+                                  generation_seed(self.seed, self.calls), self.max_steps,
+                                  reward_shift=self.reward_shift)
         self.calls += 1
         self.last_returns = returns.mean(1)
         return returns_to_fitness(self.last_returns, self.transform)
@@ -400,6 +407,8 @@ class GymnasiumTask(StatefulTask):
     fitness_transform: str = setting("shift", choices=TRANSFORMS)
     # standardize observations by their running mean and variance, frozen for a generation
     normalize_observations: bool = setting(False)
+    # subtracted from every training step's reward (not the test episodes'): ARS's survival-bonus shift
+    reward_shift: float = setting(0.0, -1e6, 1e6)
     success_return: float = setting(None, optional=True)  # None: the spec's reward_threshold
     # episodes each generation's champion plays on fixed starts: its test return picks best.pt
     test_episodes: int = setting(10, 1, 10_000)
@@ -512,11 +521,11 @@ class GymnasiumTask(StatefulTask):
             self._envs[copies] = make_vector_env(self.env_id, copies, self.kwargs, self.max_episode_steps)
         return self._envs[copies]
 
-    def play(self, genomes, episodes, seed, normalizer, observe=None):
+    def play(self, genomes, episodes, seed, normalizer, observe=None, reward_shift=0.0):
         """``(P, episodes)`` returns of ``genomes`` from the reset ``seed``."""
         vec = self.vector_env(len(genomes) * episodes)
         return episode_returns(vec, self.network, genomes, episodes, seed,
-                               self.max_episode_steps, normalizer, observe)
+                               self.max_episode_steps, normalizer, observe, reward_shift)
 
     def memory_estimate(self, batch, gradient=False):
         """Estimated peak bytes of a generation of ``batch`` policies: its vector env of
@@ -539,7 +548,7 @@ class GymnasiumTask(StatefulTask):
         moments = None if self.normalizer is None else ObservationMoments(len(population) * self.episodes,
                                                                             self.n_observations)
         returns = self.play(population, self.episodes, generation_seed(self.seed, self.evaluations),
-                            self.normalizer, moments)
+                            self.normalizer, moments, self.reward_shift)
         columns = [returns.mean(1, keepdims=True)]
         if moments is not None:
             columns.append(moments.per_individual(self.episodes))
