@@ -6,7 +6,8 @@ numeric entry of the runs' ``summary.json`` (nested entries flattened as ``estim
 the success rate where the task has a success test. Running the same command again skips the
 seeds already finished and resumes the others from their checkpoints, provided the command's
 recipe is theirs up to the budget (``checkpoint.RESUMABLE``): a study can be extended with
-more generations, any other change is refused before any seed runs.
+more generations (``--set run.generations=N``: the seeds that used up the smaller budget
+unsolved go on from their last checkpoint), any other change is refused before any seed runs.
 
 The seeds run together (``run_together``): each generation the populations of every unfinished
 run are evaluated in one batch, one rollout of R times the population rather than R rollouts.
@@ -163,16 +164,26 @@ def _finished_summary(path):
     return summary
 
 
+def _ends_within(summary, budget):
+    """Whether a seed's finished run is finished under the study's ``budget`` (its
+    `RunSettings`) too: it succeeded and stops there, or it ran every generation. A seed that
+    used up a smaller budget without success goes on from its last checkpoint."""
+    solved = summary.get("success_generation") is not None and budget.stop_on_success
+    return solved or not isinstance(summary.get("generations"), int) or summary["generations"] >= budget.generations
+
+
 def _run_seeds(recipe, seeds, folder, permissions, progress, together):
     """Run (or finish) each of ``seeds`` of the loaded ``recipe`` in this process;
     ``{seed: summary}``. Every seed is checked (the recipe, the checkpoints to resume, the
     memory of the seeds together) before any new seed's folder is made."""
     finished, pending, new = {}, [], {}
     try:
+        budget = resolve(recipe, permissions.max_memory).run
         for seed in seeds:
             run_folder = folder / f"seed-{seed}"
-            if (run_folder / "summary.json").exists():
-                finished[seed] = _finished_summary(run_folder / "summary.json")
+            summary = _finished_summary(run_folder / "summary.json") if (run_folder / "summary.json").exists() else None
+            if summary is not None and _ends_within(summary, budget):
+                finished[seed] = summary
             elif (run_folder / "checkpoint.pt").exists():  # the study's recipe, budget aside
                 pending.append(Run.resume_as(resolve(recipe, permissions.max_memory), run_folder, shard=False))
             else:

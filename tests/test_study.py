@@ -49,6 +49,18 @@ def test_a_study_runs_every_seed_writes_its_table_and_skips_finished_seeds(tmp_p
     assert json.loads((out / "study.json").read_text())["table"] == study["table"]
 
 
+def test_a_study_given_more_generations_runs_its_seeds_on_to_the_end_of_the_longer_study(tmp_path, same_end):
+    args = ["run", str(RECIPES / "sysid_mga.toml"), "--seeds", "0,1", "--quiet", "--set", "population.size=10",
+            "--set", "run.figures=false", "--set", "run.checkpoint_every=2"]
+    assert cli.main(args + ["--out", str(tmp_path / "whole"), "--set", "run.generations=5"]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "parts"), "--set", "run.generations=3"]) == 0
+    assert cli.main(args + ["--out", str(tmp_path / "parts"), "--set", "run.generations=5"]) == 0
+    for seed in (0, 1):
+        same_end(tmp_path / "parts" / f"seed-{seed}", tmp_path / "whole" / f"seed-{seed}")
+    study = json.loads((tmp_path / "parts" / "study.json").read_text())
+    assert study["table"]["generations"]["median"] == 5
+
+
 @pytest.mark.parametrize("recipe, budget", [
     ("single_pole.toml", ["task.max_steps=1000", "run.generations=5", "population.size=30"]),
     pytest.param("double_pole.toml", ["task.max_steps=400", "run.generations=4", "population.size=20"],
