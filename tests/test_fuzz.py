@@ -59,6 +59,7 @@ VALID = {**{key: {"zero"} for key in ZERO_IS_VALID},
          "task.env_kwargs": {"empty list"}, "task.max_episode_steps": {"zero"},
          "task.module": {"string", "empty string"}, "task.normalize_observations": {"true", "false"},
          "task.success_return": HUGE_IS_VALID | {"-1e308", "-1", "zero"}, "task.test_seed": {"zero"},
+         "task.reward_shift": {"-1", "zero"},  # no shift, or a bonus of 1 a step
          "optimizer.k": HUGE_IS_VALID, "optimizer.t0": HUGE_IS_VALID, "optimizer.eps": HUGE_IS_VALID,
          "optimizer.eta_mean": HUGE_IS_VALID, "optimizer.step_size": HUGE_IS_VALID}
 BINARY_GENOMES_VALID = {"optimizer.mutation_scale": HUGE_IS_VALID}
