@@ -27,10 +27,11 @@ envs and their autoreset modes (https://farama.org/Vector-Autoreset-Mode), and o
 - **Fitness** is a transform of each individual's mean return, since roulette selection needs
   non-negative values: ``"shift"``, the return minus the population's smallest (the worst scores
   0), or ``"ranks"``, the rank divided by P - 1 (ties ordered by row). These returns (less
-  ``reward_shift`` a step, below) are what is logged (``return_best``, ``return_mean``, ``return_min``) and reported.
-  ``reward_shift`` is subtracted from every training step's reward (never from the test
-  episodes'): ARS's authors subtract the survival bonus of Hopper, Walker2d and Ant (1 a step)
-  this way, so that merely staying up earns nothing and selection sees the forward motion.
+  ``reward_shift`` a step, below) are what is logged (``return_best``, ``return_mean``,
+  ``return_min``) and reported. ``reward_shift`` is subtracted from every training step's
+  reward (never from the test episodes'): ARS's authors subtract the survival bonus of Hopper,
+  Walker2d and Ant (1 a step) this way, so that merely staying up earns nothing and selection
+  sees the forward motion.
 - **The test episodes.** Each generation's champion (its fittest policy, or with
   ``run.champion = "centre"`` the optimizer's centre, as ARS's paper tests theta) also plays
   ``test_episodes`` episodes reset with ``seed = test_seed``, the same every generation, with
@@ -336,9 +337,9 @@ class FitnessClosure:
     """``optimizer.step(closure)`` for a training loop: each call plays ``episodes`` episodes of
     every individual in ``env`` (a vector env of P x episodes copies), reset with the seed of
     its call count, and returns the transformed fitness; the ``(P,)`` mean returns of the
-    last call (each step's reward less ``reward_shift``) are ``last_returns``. ``policy`` is a `neuroevo.controllers.Controller` (a
-    ``torch.nn`` module as `neuroevo.ModuleController`), ``population`` its ``(P, n_weights)``
-    genomes."""
+    last call (each step's reward less ``reward_shift``) are ``last_returns``. ``policy`` is a
+    `neuroevo.controllers.Controller` (a ``torch.nn`` module as `neuroevo.ModuleController`),
+    ``population`` its ``(P, n_weights)`` genomes."""
 
     def __init__(self, env, policy, population, *, episodes=1, transform="shift", seed=0,
                  max_steps=None, reward_shift=0.0):
