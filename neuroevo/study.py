@@ -39,9 +39,9 @@ import torch
 from neuroevo import distributed
 from neuroevo.files import FileRefused, read_text, save
 from neuroevo.progress import ProgressBar
-from neuroevo.recipe import RecipeError, load_recipe
+from neuroevo.recipe import RecipeError, RunSettings, load_recipe
 from neuroevo.report import cell, markdown_table, quartiles, seed_text
-from neuroevo.resolve import check_memory, resolve
+from neuroevo.resolve import build_settings, check_memory, resolve
 from neuroevo.run import Permissions, Run
 from neuroevo.run_folder import MAX_JSON_BYTES, FolderLock, check_new_study
 from neuroevo.tasks import StatefulTask
@@ -178,7 +178,7 @@ def _run_seeds(recipe, seeds, folder, permissions, progress, together):
     memory of the seeds together) before any new seed's folder is made."""
     finished, pending, new = {}, [], {}
     try:
-        budget = resolve(recipe, permissions.max_memory).run
+        budget = build_settings(RunSettings, recipe["run"], "run")  # the run table alone: no task built
         for seed in seeds:
             run_folder = folder / f"seed-{seed}"
             summary = _finished_summary(run_folder / "summary.json") if (run_folder / "summary.json").exists() else None

@@ -95,10 +95,9 @@ def test_returns_equal_a_hand_written_loop(env_id, to_action):
 def test_the_reward_shift_is_paid_on_each_training_step_lived_and_never_in_the_test():
     """LunarLander's copies crash after different numbers of steps, so the shift's toll differs
     between them; the test episodes, which pick the best and decide success, see the env's reward."""
-    genomes = torch.empty(5, GymnasiumTask(env_id="LunarLander-v3", hidden=4).n_genes).uniform_(
-        -1, 1, generator=torch.Generator().manual_seed(1))
     tasks = {shift: GymnasiumTask(env_id="LunarLander-v3", hidden=4, episodes=2, max_episode_steps=STEPS,
                                   reward_shift=shift, test_episodes=2) for shift in (0.0, 2.5)}
+    genomes = torch.empty(5, tasks[0.0].n_genes).uniform_(-1, 1, generator=torch.Generator().manual_seed(1))
     for task in tasks.values():
         task.start(seed=7)
         task.fitness(genomes)
