@@ -18,7 +18,7 @@ import torch
 
 from neuroevo import cli
 from neuroevo.recipe import RECIPES
-from neuroevo.rollouts import engine
+from neuroevo.rollouts import engine, packaged
 from neuroevo.benchmarks import rollouts, timing
 from neuroevo.docs_tools import results
 from neuroevo.controllers import BatchedMLP, inlined_exp
@@ -461,16 +461,16 @@ def test_the_two_link_arms_compiled_tracking_error_equals_the_eager_one_up_to_it
 
 def test_a_runs_compile_failure_goes_to_its_folders_compile_log(monkeypatch, tmp_path):
     """`neuroevo run` points the compile log at its run folder (and leaves the environment as
-    it was); the run falls back to eager and finishes."""
-    def broken(*args, **kwargs):
-        def fail(*a, **k):
-            raise RuntimeError("no C++ compiler\ncompiler output line")
-        return fail
+    it was); the run falls back to eager and finishes. Both ways of compiling fail: torch.compile
+    and the package's build or load (a package in the cache would otherwise serve the kernel)."""
+    def fail(*args, **kwargs):
+        raise RuntimeError("no C++ compiler\ncompiler output line")
 
     monkeypatch.setenv(engine.COMPILE_ENV, "1")
     monkeypatch.delenv(engine.COMPILE_LOG_ENV, raising=False)
     monkeypatch.setattr(engine, "_KERNELS", {})
-    monkeypatch.setattr(torch, "compile", broken)
+    monkeypatch.setattr(torch, "compile", lambda *args, **kwargs: fail)
+    monkeypatch.setattr(packaged.PackagedKernel, "_load_or_build", fail)
     out = tmp_path / "run"
     with pytest.warns(RuntimeWarning, match="no C.. compiler"):
         assert cli.main(["run", str(RECIPES / "single_pole.toml"), "--out", str(out), "--quiet",
