@@ -127,8 +127,8 @@ def test_the_recipes_hold_the_settings_and_budgets_their_headers_state():
     """Linear policy, standardized observations (raw for Swimmer's ARS, V1), one 1,000-step
     episode a policy; the survival bonus shifted off where the env pays one (Hopper, Walker2d);
     the ARS recipes' settings and thresholds; each MGA recipe has its ARS recipe's env,
-    threshold and episode budget, and so does each SNES recipe, whose mean, from M = 0, plays
-    the test episodes."""
+    threshold and episode budget, and so does each SNES and CMA-ES recipe, whose mean, from
+    M = 0, plays the test episodes."""
     setups = {path.stem: resolve(load_recipe(path)) for path in MUJOCO}
     for name, setup in setups.items():
         task = setup.task
@@ -141,11 +141,12 @@ def test_the_recipes_hold_the_settings_and_budgets_their_headers_state():
                                              "init_range": [-1.0, 1.0]}
         assert setup.population.size == 2 * directions and setup.task.success_return == threshold
         assert setup.task.fitness_transform == "shift"
-    for name in ("mujoco_swimmer_mga", "mujoco_halfcheetah_mga", "mujoco_swimmer_snes", "mujoco_halfcheetah_snes"):
+    for name in ("mujoco_swimmer_mga", "mujoco_halfcheetah_mga", "mujoco_swimmer_snes", "mujoco_halfcheetah_snes",
+                 "mujoco_swimmer_cmaes"):
         ars, other = setups[name.rsplit("_", 1)[0] + "_ars"], setups[name]
         assert other.task.env_id == ars.task.env_id and other.task.success_return == ars.task.success_return
         assert other.population.size * other.run.generations == ars.population.size * ars.run.generations
-        if name.endswith("_snes"):
+        if name.endswith(("_snes", "_cmaes")):
             assert sum(other.population.init_range) == 0 and other.run.champion == "centre"
 
 
