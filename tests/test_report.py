@@ -3,6 +3,7 @@ values, checked against hand-computed values) and the one markdown table writer.
 import json
 import math
 import statistics
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -139,3 +140,31 @@ def test_the_command_timing_benchmarks_run_what_they_say_and_tabulate_the_least_
     rows = load_result(tmp_path / "e.json")["rows"]
     assert [row[1] for row in rows] == ["empty", "filled", "none (`NEUROEVO_COMPILE=0`)"] * 2
     assert rows[0][2] == "11.0, 14.0" and "population.size=20" in rows[3][0]
+
+
+def test_the_fresh_clone_benchmark_times_setup_then_test_with_empty_caches(monkeypatch, tmp_path):
+    """benchmarks.fresh_clone, with the clone and the two commands stood in for: `make setup`
+    then `make test`, in the clone, each with an empty cache of its own; the sum and pytest's
+    summary in the table; an output without a summary is an error."""
+    from neuroevo.benchmarks import fresh_clone
+    from neuroevo.docs_tools.results import load_result
+
+    clones, calls = [], []
+    monkeypatch.setattr(fresh_clone, "clone_head", lambda folder: clones.append(Path(folder) / "c") or clones[-1])
+
+    def timed(argv, cwd, **environment):
+        calls.append((argv, Path(cwd), environment))
+        return (50.0, "ok") if argv == ["make", "setup"] else \
+            (300.25, "....\n1039 passed, 5 skipped, 59 warnings in 298.00s (0:04:58)\n")
+
+    monkeypatch.setattr(fresh_clone, "timed", timed)
+    fresh_clone.main(["--result", str(tmp_path / "f.json")])
+    (clone,) = clones
+    assert [argv for argv, _, _ in calls] == [["make", "setup"], ["make", "test"]]
+    assert all(cwd == clone for _, cwd, _ in calls)
+    (_, _, setup_env), (_, _, test_env) = calls
+    assert Path(setup_env["PIP_CACHE_DIR"]).parent == clone.parent and list(test_env) == ["TORCHINDUCTOR_CACHE_DIR"]
+    rows = load_result(tmp_path / "f.json")["rows"]
+    assert rows[1][1:] == ["300.2", "1039 passed, 5 skipped, 59 warnings"] and rows[2][1] == "350.2"
+    with pytest.raises(ValueError, match="no pytest summary"):
+        fresh_clone.pytest_outcome("1 error during collection\n")

@@ -1,0 +1,76 @@
+"""The README's test command on a fresh clone, timed: `make setup`, then `make test`.
+
+    python -m neuroevo.benchmarks.fresh_clone [--result FILE]
+
+Clones the checkout's committed HEAD into a temporary folder and runs there, one after the other,
+``make setup`` (a new virtual environment; pip with an empty cache folder of its own, so every
+package is downloaded, as on a new machine) and ``make test`` (pytest on every core, with an
+empty compile cache: a new ``TORCHINDUCTOR_CACHE_DIR``), each timed whole; the table gives their
+wall times, their sum, and pytest's last line. What the machine's own caches hold (the files the
+system has read lately) is not emptied, so a first run on a new machine can be slower. Run it
+from the top folder of a checkout; it takes as long as the two commands.
+"""
+import argparse
+import os
+import re
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from neuroevo.docs_tools.results import RESULT_HELP, command_line, docstring_prose, measured, result_path, write_result
+from neuroevo.report import markdown_table
+
+COLUMNS = ["command", "wall time (s)", "outcome"]
+PYTEST_SUMMARY = re.compile(r"^=*\s*(\d+ (passed|failed|error).*) in [\d.]+s")
+
+
+def timed(argv, cwd, **environment):
+    """(wall seconds, stdout and stderr) of ``argv`` run in ``cwd`` with ``environment`` added
+    to this process's; ``CalledProcessError``, with the output, where it fails."""
+    begun = time.perf_counter()
+    done = subprocess.run(argv, cwd=cwd, env={**os.environ, **environment}, text=True,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    seconds = time.perf_counter() - begun
+    if done.returncode:
+        raise subprocess.CalledProcessError(done.returncode, argv, done.stdout)
+    return seconds, done.stdout
+
+
+def clone_head(folder):
+    """A clone of this checkout's committed HEAD in ``folder``/clone; its path."""
+    clone = Path(folder) / "clone"
+    subprocess.run(["git", "clone", "--quiet", ".", str(clone)], check=True)
+    return clone
+
+
+def pytest_outcome(output):
+    """pytest's summary (``1039 passed, 5 skipped, ...``) from its output, without its time."""
+    lines = [m.group(1) for m in map(PYTEST_SUMMARY.match, output.splitlines()) if m]
+    if not lines:
+        raise ValueError("no pytest summary line in the output of make test")
+    return lines[-1]
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m neuroevo.benchmarks.fresh_clone", description=__doc__.splitlines()[0])
+    parser.add_argument("--result", type=result_path, help=RESULT_HELP)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as scratch:
+        scratch = Path(scratch)
+        clone = clone_head(scratch)
+        setup, _ = timed(["make", "setup"], clone, PIP_CACHE_DIR=str(scratch / "pip-cache"))
+        test, output = timed(["make", "test"], clone, TORCHINDUCTOR_CACHE_DIR=str(scratch / "compile-cache"))
+    rows = [["`make setup`", f"{setup:.1f}", "a new virtual environment, every package downloaded"],
+            ["`make test`", f"{test:.1f}", pytest_outcome(output)],
+            ["both", f"{setup + test:.1f}", ""]]
+    print(markdown_table(COLUMNS, rows), end="")
+    if args.result:
+        write_result(args.result, measured(
+            "The README's test command on a fresh clone", COLUMNS, rows, intro=docstring_prose(__doc__),
+            command=command_line("python -m neuroevo.benchmarks.fresh_clone", argv)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
