@@ -150,7 +150,7 @@ def test_the_fresh_clone_benchmark_times_setup_then_test_with_empty_caches(monke
     from neuroevo.docs_tools.results import load_result
 
     clones, calls = [], []
-    monkeypatch.setattr(fresh_clone, "clone_head", lambda folder: clones.append(Path(folder) / "c") or clones[-1])
+    monkeypatch.setattr(fresh_clone, "clone_head", lambda folder: (clones.append(Path(folder) / "c") or clones[-1], "c1" * 20))
 
     def timed(argv, cwd, **environment):
         calls.append((argv, Path(cwd), environment))
@@ -164,7 +164,9 @@ def test_the_fresh_clone_benchmark_times_setup_then_test_with_empty_caches(monke
     assert all(cwd == clone for _, cwd, _ in calls)
     (_, _, setup_env), (_, _, test_env) = calls
     assert Path(setup_env["PIP_CACHE_DIR"]).parent == clone.parent and list(test_env) == ["TORCHINDUCTOR_CACHE_DIR"]
-    rows = load_result(tmp_path / "f.json")["rows"]
+    result = load_result(tmp_path / "f.json")
+    assert result["code_version"] == "c1" * 20  # the clone's commit, which the commands ran
+    rows = result["rows"]
     assert rows[1][1:] == ["300.2", "1039 passed, 5 skipped, 59 warnings"] and rows[2][1] == "350.2"
     with pytest.raises(ValueError, match="no pytest summary"):
         fresh_clone.pytest_outcome("1 error during collection\n")

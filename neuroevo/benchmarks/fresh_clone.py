@@ -38,10 +38,11 @@ def timed(argv, cwd, **environment):
 
 
 def clone_head(folder):
-    """A clone of this checkout's committed HEAD in ``folder``/clone; its path."""
+    """A clone of this checkout's committed HEAD in ``folder``/clone: (its path, its commit)."""
     clone = Path(folder) / "clone"
     subprocess.run(["git", "clone", "--quiet", ".", str(clone)], check=True)
-    return clone
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=clone, check=True, capture_output=True, text=True)
+    return clone, commit.stdout.strip()
 
 
 def pytest_outcome(output):
@@ -58,7 +59,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
-        clone = clone_head(scratch)
+        clone, commit = clone_head(scratch)
         setup, _ = timed(["make", "setup"], clone, PIP_CACHE_DIR=str(scratch / "pip-cache"))
         test, output = timed(["make", "test"], clone, TORCHINDUCTOR_CACHE_DIR=str(scratch / "compile-cache"))
     rows = [["`make setup`", f"{setup:.1f}", "a new virtual environment, every package downloaded"],
@@ -66,9 +67,9 @@ def main(argv=None):
             ["both", f"{setup + test:.1f}", ""]]
     print(markdown_table(COLUMNS, rows), end="")
     if args.result:
-        write_result(args.result, measured(
-            "The README's test command on a fresh clone", COLUMNS, rows, intro=docstring_prose(__doc__),
-            command=command_line("python -m neuroevo.benchmarks.fresh_clone", argv)))
+        result = measured("The README's test command on a fresh clone", COLUMNS, rows, intro=docstring_prose(__doc__),
+                          command=command_line("python -m neuroevo.benchmarks.fresh_clone", argv))
+        write_result(args.result, {**result, "code_version": commit})  # what was tested: the clone's
     return 0
 
 
