@@ -152,12 +152,12 @@ def test_the_fresh_clone_benchmark_times_setup_then_test_with_empty_caches(monke
     clones, calls = [], []
     monkeypatch.setattr(fresh_clone, "clone_head", lambda folder: (clones.append(Path(folder) / "c") or clones[-1], "c1" * 20))
 
-    def timed(argv, cwd, **environment):
+    def output(argv, cwd, **environment):
         calls.append((argv, Path(cwd), environment))
         return (50.0, "ok") if argv == ["make", "setup"] else \
             (300.25, "....\n1039 passed, 5 skipped, 59 warnings in 298.00s (0:04:58)\n")
 
-    monkeypatch.setattr(fresh_clone, "timed", timed)
+    monkeypatch.setattr(fresh_clone, "command_output", output)
     fresh_clone.main(["--result", str(tmp_path / "f.json")])
     (clone,) = clones
     assert [argv for argv, _, _ in calls] == [["make", "setup"], ["make", "test"]]
@@ -170,3 +170,19 @@ def test_the_fresh_clone_benchmark_times_setup_then_test_with_empty_caches(monke
     assert rows[1][1:] == ["300.2", "1039 passed, 5 skipped, 59 warnings"] and rows[2][1] == "350.2"
     with pytest.raises(ValueError, match="no pytest summary"):
         fresh_clone.pytest_outcome("1 error during collection\n")
+
+
+def test_a_timed_command_runs_in_its_folder_with_its_environment_and_a_failure_keeps_its_output(tmp_path):
+    """benchmarks.timing.command_output: the command's folder and added variables, its stdout
+    and stderr together; a failing command raises with what it printed."""
+    import subprocess
+    import sys
+
+    from neuroevo.benchmarks.timing import command_output
+
+    script = "import os, sys; print(os.getcwd()); print(os.environ['NEUROEVO_PROBE'], file=sys.stderr)"
+    seconds, output = command_output([sys.executable, "-c", script], tmp_path, NEUROEVO_PROBE="probe")
+    assert seconds > 0 and sorted(output.split()) == sorted([str(tmp_path), "probe"])  # two streams: any order
+    with pytest.raises(subprocess.CalledProcessError) as failure:
+        command_output([sys.executable, "-c", "print('last words'); raise SystemExit(3)"])
+    assert failure.value.returncode == 3 and failure.value.output == "last words\n"

@@ -11,30 +11,17 @@ system has read lately) is not emptied, so a first run on a new machine can be s
 from the top folder of a checkout; it takes as long as the two commands.
 """
 import argparse
-import os
 import re
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
+from neuroevo.benchmarks.timing import command_output
 from neuroevo.docs_tools.results import RESULT_HELP, command_line, docstring_prose, measured, result_path, write_result
 from neuroevo.report import markdown_table
 
 COLUMNS = ["command", "wall time (s)", "outcome"]
 PYTEST_SUMMARY = re.compile(r"^=*\s*(\d+ (passed|failed|error).*) in [\d.]+s")
-
-
-def timed(argv, cwd, **environment):
-    """(wall seconds, stdout and stderr) of ``argv`` run in ``cwd`` with ``environment`` added
-    to this process's; ``CalledProcessError``, with the output, where it fails."""
-    begun = time.perf_counter()
-    done = subprocess.run(argv, cwd=cwd, env={**os.environ, **environment}, text=True,
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    seconds = time.perf_counter() - begun
-    if done.returncode:
-        raise subprocess.CalledProcessError(done.returncode, argv, done.stdout)
-    return seconds, done.stdout
 
 
 def clone_head(folder):
@@ -60,8 +47,8 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         clone, commit = clone_head(scratch)
-        setup, _ = timed(["make", "setup"], clone, PIP_CACHE_DIR=str(scratch / "pip-cache"))
-        test, output = timed(["make", "test"], clone, TORCHINDUCTOR_CACHE_DIR=str(scratch / "compile-cache"))
+        setup, _ = command_output(["make", "setup"], clone, PIP_CACHE_DIR=str(scratch / "pip-cache"))
+        test, output = command_output(["make", "test"], clone, TORCHINDUCTOR_CACHE_DIR=str(scratch / "compile-cache"))
     rows = [["`make setup`", f"{setup:.1f}", "a new virtual environment, every package downloaded"],
             ["`make test`", f"{test:.1f}", pytest_outcome(output)],
             ["both", f"{setup + test:.1f}", ""]]

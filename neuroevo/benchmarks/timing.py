@@ -17,9 +17,16 @@ def best_time(run):
     return min(times)
 
 
-def command_seconds(argv, **environment):
-    """Wall seconds of the command ``argv`` in a fresh process, with ``environment`` added to
-    this process's (its output discarded; ``CalledProcessError`` where it fails)."""
+def command_output(argv, cwd=None, **environment):
+    """(wall seconds, stdout and stderr together) of the command ``argv`` in a fresh process,
+    run in ``cwd``, with ``environment`` added to this process's; ``CalledProcessError``, with
+    the output, where it fails."""
     begun = time.perf_counter()
-    subprocess.run(argv, check=True, capture_output=True, env={**os.environ, **environment})
-    return time.perf_counter() - begun
+    done = subprocess.run(argv, cwd=cwd, check=True, text=True, errors="replace", stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, env={**os.environ, **environment})
+    return time.perf_counter() - begun, done.stdout
+
+
+def command_seconds(argv, **environment):
+    """Wall seconds of the command ``argv`` (`command_output`), its output discarded."""
+    return command_output(argv, **environment)[0]
