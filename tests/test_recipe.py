@@ -26,8 +26,9 @@ GYMNASIUM_RECIPES = {"gym_acrobot_mga", "gym_cartpole_mga", "gym_lunarlander_mga
                      "gym_pendulum_snes"}
 # the Gymnasium task on the MuJoCo envs (tests/test_mujoco.py runs each)
 MUJOCO_RECIPES = {"mujoco_halfcheetah_ars", "mujoco_halfcheetah_cmaes", "mujoco_halfcheetah_mga",
-                  "mujoco_halfcheetah_snes", "mujoco_hopper_ars", "mujoco_hopper_mga", "mujoco_swimmer_ars",
-                  "mujoco_swimmer_cmaes", "mujoco_swimmer_mga", "mujoco_swimmer_snes", "mujoco_walker2d_ars"}
+                  "mujoco_halfcheetah_snes", "mujoco_hopper_ars", "mujoco_hopper_mga",
+                  "mujoco_hopper_snes", "mujoco_swimmer_ars", "mujoco_swimmer_cmaes", "mujoco_swimmer_mga",
+                  "mujoco_swimmer_snes", "mujoco_walker2d_ars", "mujoco_walker2d_snes"}
 SYSID_RECIPES = {"sysid_asaga", "sysid_mga", "sysid_sga"}
 
 
